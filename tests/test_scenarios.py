@@ -1,0 +1,437 @@
+"""Tests of wmrjax.scenarios: exact nominal, ensemble statistics, determinism, files."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import scipy.linalg
+import scipy.signal
+import scipy.stats
+
+from wmrjax.params import RobotParams
+from wmrjax.scenarios import (
+    PAPER,
+    SCENARIOS,
+    STATE_CHANNELS,
+    ParamSpread,
+    Realisation,
+    Scenario,
+    _butterworth2,
+    _filter_design,
+    get_scenario,
+    load_scenario,
+    resolve_scenario,
+    save_scenario,
+    scenario_keys,
+)
+
+NOMINAL = RobotParams()
+TC = 0.01  # s; 100 Hz control
+
+
+def leaves(tree):
+    return [np.asarray(x) for x in jax.tree_util.tree_leaves(tree)]
+
+
+def assert_bit_equal(a, b):
+    assert jax.tree_util.tree_structure(a) == jax.tree_util.tree_structure(b)
+    for x, y in zip(leaves(a), leaves(b)):
+        assert x.dtype == y.dtype and x.shape == y.shape
+        np.testing.assert_array_equal(x, y)
+
+
+def ensemble(scenario, n_runs, n_ctrl, period=TC, seed=0, nominal=NOMINAL):
+    out = scenario.sample_ensemble(jax.random.key(seed), nominal, n_ctrl, period, n_runs)
+    return jax.tree_util.tree_map(np.asarray, out)
+
+
+# ----------------------------------------------------------------------------- nominal
+def test_nominal_is_exactly_nominal():
+    r = get_scenario("nominal").sample(jax.random.key(3), NOMINAL, 50, TC)
+    dtype = jnp.result_type(float)
+    for name in RobotParams.field_names():
+        got = getattr(r.plant, name)
+        assert got.dtype == dtype
+        assert got == jnp.asarray(getattr(NOMINAL, name), dtype)
+    assert r.disturbance.shape == (50, 2) and r.measurement_noise.shape == (50, 5)
+    assert r.state_offset.shape == (5,)
+    for arr in (r.disturbance, r.measurement_noise, r.state_offset):
+        assert arr.dtype == dtype and not np.any(np.asarray(arr))
+    assert get_scenario("nominal").is_nominal and not PAPER.is_nominal
+    assert_bit_equal(r, Realisation.zero(NOMINAL, 50))
+
+
+def test_paramspread_mirrors_robotparams():
+    assert ParamSpread.field_names() == RobotParams.field_names()
+
+
+# ---------------------------------------------------------------------- parameter draws
+SPREAD = {"M": 0.2, "Iz": 0.3, "Iw": 0.1, "R": 0.05, "l": 0.02, "a": 0.5, "c_w": 0.9}
+
+
+def test_parameter_draws_uniform_within_bounds():
+    n = 20_000
+    nominal = NOMINAL.replace(a=-0.1)  # a keeps its sign, whatever it is
+    r = ensemble(Scenario(param_spread=SPREAD), n, 1, nominal=nominal)
+    rel = {}
+    for name, w in SPREAD.items():
+        values = getattr(r.plant, name)
+        assert values.shape == (n,)
+        rel[name] = values / values.dtype.type(getattr(nominal, name)) - 1.0
+        d = rel[name]
+        tol = 1e-6  # float32 rounding of nominal * (1 + w u), when x64 is off
+        assert d.min() >= -w - tol and d.max() <= w + tol, name
+        assert d.min() < -0.99 * w and d.max() > 0.99 * w, name  # the bounds are reached
+        assert abs(d.mean()) < 4 * w / math.sqrt(3 * n), name  # mean 0 within 4 s.e.
+        assert d.std() == pytest.approx(w / math.sqrt(3), rel=0.02), name
+        assert scipy.stats.kstest(d, "uniform", args=(-w, 2 * w)).pvalue > 1e-3, name
+    assert np.all(r.plant.a < 0) and np.all(r.plant.M > 0)
+    corr = np.corrcoef(np.stack(list(rel.values())))
+    assert np.abs(corr - np.eye(len(SPREAD))).max() < 0.04  # fields drawn independently
+
+
+def test_unspread_fields_stay_nominal_and_draws_do_not_depend_on_other_fields():
+    key = jax.random.key(11)
+    only_m = Scenario(param_spread={"M": 0.2}).sample(key, NOMINAL, 1, TC).plant
+    all_ = Scenario(param_spread=SPREAD).sample(key, NOMINAL, 1, TC).plant
+    dtype = jnp.result_type(float)
+    assert only_m.Iz == jnp.asarray(NOMINAL.Iz, dtype) and only_m.a == jnp.asarray(NOMINAL.a, dtype)
+    # the relative draw of M is the same standardised number, scaled by the same w
+    assert only_m.M == all_.M
+
+
+# ---------------------------------------------------------------------- measurement noise
+def test_measurement_noise_white_gaussian_per_channel():
+    std = np.array([0.002, 0.003, 0.01, 0.02, 0.05])
+    noise = ensemble(Scenario(measurement_noise_std=tuple(std)), 400, 500).measurement_noise
+    assert noise.shape == (400, 500, 5)
+    flat = noise.reshape(-1, 5)
+    np.testing.assert_allclose(flat.std(axis=0), std, rtol=0.02)
+    assert np.all(np.abs(flat.mean(axis=0)) < 4 * std / math.sqrt(flat.shape[0]))
+    corr = np.corrcoef(flat.T)
+    assert np.abs(corr - np.eye(5)).max() < 0.01  # independent channels
+    z = noise / std
+    lag1 = np.mean(z[:, 1:] * z[:, :-1])
+    assert abs(lag1) < 0.01  # white in time
+    across_runs = np.mean(z[0::2] * z[1::2])
+    assert abs(across_runs) < 0.01  # independent runs
+    assert scipy.stats.kstest(z[:, :, 2].ravel()[:20_000], "norm").pvalue > 1e-3
+
+
+def test_initial_offsets_have_right_std():
+    std = np.array([0.01, 0.02, 0.05, 0.1, 0.0])
+    off = ensemble(Scenario(initial_offset_std=tuple(std)), 20_000, 1).state_offset
+    assert off.shape == (20_000, 5)
+    np.testing.assert_allclose(off.std(axis=0)[:4], std[:4], rtol=0.03)
+    assert not np.any(off[:, 4])
+    assert np.abs(np.corrcoef(off[:, :4].T) - np.eye(4)).max() < 0.04
+
+
+# ---------------------------------------------------------------------------- disturbance
+def test_disturbance_bias_uniform_and_constant():
+    b = (0.02, 0.005)
+    d = ensemble(Scenario(disturbance_bias=b), 20_000, 30).disturbance
+    assert np.all(d == d[:, :1, :])  # a bias: constant over the run
+    for i in range(2):
+        rel = d[:, 0, i] / b[i]
+        assert rel.min() >= -1 - 1e-6 and rel.max() <= 1 + 1e-6
+        assert rel.min() < -0.99 and rel.max() > 0.99
+        assert rel.std() == pytest.approx(1 / math.sqrt(3), rel=0.02)
+        assert abs(rel.mean()) < 0.02
+    assert abs(np.corrcoef(d[:, 0, 0], d[:, 0, 1])[0, 1]) < 0.04
+
+
+def test_disturbance_random_part_stationary_with_given_std():
+    sigma = np.array([0.01, 0.03])
+    sc = Scenario(disturbance_std=tuple(sigma), disturbance_cutoff=2.0, disturbance_bound=10.0)
+    d = ensemble(sc, 2000, 400).disturbance
+    np.testing.assert_allclose(d.reshape(-1, 2).std(axis=0), sigma, rtol=0.03)
+    # stationary from the first sample: no start-up transient of the filter
+    for k in (0, 1, 200, 399):
+        np.testing.assert_allclose(d[:, k].std(axis=0), sigma, rtol=0.08)
+    assert np.all(np.abs(d.mean(axis=(0, 1))) < 0.1 * sigma)
+    assert abs(np.corrcoef(d[:, :, 0].ravel(), d[:, :, 1].ravel())[0, 1]) < 0.03
+
+
+def test_disturbance_bounded_by_documented_bound():
+    sc = Scenario(disturbance_bias=(0.02, 0.01), disturbance_std=(0.01, 0.02))
+    bound = np.array(sc.resolved_disturbance_bound, dtype=jnp.result_type(float))
+    np.testing.assert_allclose(bound, [0.05, 0.07])  # b + 3 sigma
+    d = ensemble(sc, 1000, 200).disturbance
+    assert np.all(np.abs(d) <= bound)
+    clipped = np.mean(np.abs(d) == bound)
+    assert 0 < clipped < 0.01  # clipping is rare with a 3-sigma margin, but it happens
+    tight = sc.replace(disturbance_bound=0.015)
+    d = ensemble(tight, 200, 200).disturbance
+    assert np.abs(d).max() == d.dtype.type(0.015)
+    # the paper's bound as documented
+    d = ensemble(PAPER, 200, 500).disturbance
+    assert np.abs(d).max() <= d.dtype.type(0.04)
+
+
+def test_disturbance_band_limited_spectrum():
+    fc, n, runs = 2.0, 2048, 256
+    sc = Scenario(disturbance_std=1.0, disturbance_cutoff=fc, disturbance_bound=100.0)
+    d = ensemble(sc, runs, n).disturbance  # (runs, n, 2)
+    x = np.moveaxis(d, 1, -1).reshape(-1, n)
+    window = np.hanning(n)
+    psd = np.mean(np.abs(np.fft.rfft(x * window, axis=-1)) ** 2, axis=0) / np.sum(window**2)
+    f = np.fft.rfftfreq(n, TC)
+    above, below = psd[f > 2 * fc].sum(), psd[f <= 2 * fc].sum()
+    assert above / below < 0.06  # theory, 2nd-order Butterworth: about 0.035
+    # the estimate follows the designed |H|^2 (unit-variance output) up to 3 fc
+    b, a = _butterworth2(fc, TC)
+    gain = float(_filter_design(fc, TC)[-1])
+    _, h = scipy.signal.freqz(b, a, worN=f, fs=1 / TC)
+    theory = gain**2 * np.abs(h) ** 2
+    for lo, hi in ((0.1, 0.5), (0.5, 1.0), (1.0, 1.5), (1.5, 2.5), (2.5, 3.5), (3.5, 6.0)):
+        band = (f >= lo) & (f < hi)
+        assert psd[band].mean() == pytest.approx(theory[band].mean(), rel=0.1), (lo, hi)
+
+
+@pytest.mark.parametrize(("fc", "period"), [(2.0, 0.01), (0.5, 0.001), (20.0, 0.01)])
+def test_filter_design_matches_scipy(fc, period):
+    b, a = _butterworth2(fc, period)
+    b_ref, a_ref = scipy.signal.butter(2, fc, fs=1 / period)
+    np.testing.assert_allclose(b, b_ref, rtol=1e-10, atol=1e-15)
+    np.testing.assert_allclose(a, a_ref, rtol=1e-10, atol=1e-15)
+    A, B, d, L, gain = _filter_design(fc, period)
+    num, den = scipy.signal.ss2tf(A, B[:, None], np.array([[1.0, 0.0]]), np.array([[d]]))
+    np.testing.assert_allclose(num[0], b, atol=1e-12)
+    np.testing.assert_allclose(den, a, atol=1e-12)
+    P = scipy.linalg.solve_discrete_lyapunov(A, np.outer(B, B))
+    np.testing.assert_allclose(L @ L.T, P, rtol=1e-8, atol=1e-14)
+    assert gain == pytest.approx(1 / math.sqrt(P[0, 0] + d**2))
+
+
+def test_cutoff_above_nyquist_raises():
+    sc = Scenario(disturbance_std=0.01, disturbance_cutoff=60.0)
+    with pytest.raises(ValueError, match="Nyquist"):
+        sc.sample(jax.random.key(0), NOMINAL, 10, TC)
+    sc.sample(jax.random.key(0), NOMINAL, 10, 0.001)  # fine at 1 kHz
+
+
+# ---------------------------------------------------------------------------- determinism
+def test_same_key_identical_different_keys_differ():
+    k1, k2 = jax.random.key(1), jax.random.key(2)
+    a = PAPER.sample(k1, NOMINAL, 64, TC)
+    assert_bit_equal(a, PAPER.sample(k1, NOMINAL, 64, TC))
+    b = PAPER.sample(k2, NOMINAL, 64, TC)
+    for name in ("M", "Iz", "Iw", "R", "l", "a", "c_w"):
+        assert getattr(a.plant, name) != getattr(b.plant, name)
+    assert not np.any(np.asarray(a.disturbance == b.disturbance))
+    assert not np.any(np.asarray(a.measurement_noise == b.measurement_noise))
+    # raw uint32 keys work too
+    assert_bit_equal(PAPER.sample(jax.random.PRNGKey(1), NOMINAL, 8, TC),
+                     PAPER.sample(jax.random.PRNGKey(1), NOMINAL, 8, TC))
+
+
+def test_vmap_equals_loop_and_jit_equals_eager():
+    keys = jax.random.split(jax.random.key(5), 4)
+    batched = jax.vmap(lambda k: PAPER.sample(k, NOMINAL, 32, TC))(keys)
+    ens = PAPER.sample_ensemble(jax.random.key(5), NOMINAL, 32, TC, 4)
+    assert_bit_equal(batched, ens)
+    jitted = jax.jit(PAPER.sample, static_argnums=(2, 3))
+    for i, k in enumerate(keys):
+        eager = PAPER.sample(k, NOMINAL, 32, TC)
+        row = jax.tree_util.tree_map(lambda x, i=i: x[i], batched)
+        for x, y, z in zip(leaves(eager), leaves(row), leaves(jitted(k, NOMINAL, 32, TC))):
+            np.testing.assert_allclose(x, y, rtol=1e-6, atol=1e-9)
+            np.testing.assert_allclose(x, z, rtol=1e-6, atol=1e-9)
+
+
+def test_scenario_static_under_jit_and_nominal_traced():
+    @jax.jit
+    def f(key, nominal):
+        return PAPER.sample(key, nominal, 16, TC)
+
+    traced = f(jax.random.key(0), NOMINAL)
+    eager = PAPER.sample(jax.random.key(0), NOMINAL, 16, TC)
+    for x, y in zip(leaves(traced), leaves(eager)):
+        np.testing.assert_allclose(x, y, rtol=1e-6, atol=1e-9)
+    g = jax.jit(lambda sc, k: sc.sample(k, NOMINAL, 4, TC).state_offset, static_argnums=0)
+    g(get_scenario("offset_only"), jax.random.key(0))
+    assert hash(PAPER) == hash(dataclasses.replace(PAPER))
+
+
+def test_components_use_common_random_numbers():
+    key = jax.random.key(9)
+    paper = PAPER.sample(key, NOMINAL, 64, TC)
+    assert_bit_equal(paper.plant, get_scenario("params_only").sample(key, NOMINAL, 64, TC).plant)
+    np.testing.assert_array_equal(
+        paper.disturbance, get_scenario("disturbance_only").sample(key, NOMINAL, 64, TC).disturbance
+    )
+    np.testing.assert_array_equal(
+        paper.measurement_noise,
+        get_scenario("noise_only").sample(key, NOMINAL, 64, TC).measurement_noise,
+    )
+    # and the components are not copies of one another
+    z = np.asarray(paper.measurement_noise[:, :2]) / 0.002
+    w = np.asarray(Scenario(initial_offset_std=(1.0,) * 5, measurement_noise_std=(1.0,) * 5)
+                   .sample(key, NOMINAL, 64, TC).state_offset)
+    assert not np.any(np.isin(w, z))
+
+
+@pytest.mark.parametrize("x64", [False, True])
+def test_dtype_follows_jax_default(x64):
+    with jax.enable_x64(x64):
+        r = PAPER.sample(jax.random.key(0), NOMINAL, 8, TC)
+        want = np.float64 if x64 else np.float32
+        assert all(x.dtype == want for x in leaves(r))
+
+
+@pytest.mark.parametrize(("n_ctrl", "period"), [(0, TC), (2.5, TC), (10, 0.0), (10, math.nan)])
+def test_bad_horizon_raises(n_ctrl, period):
+    with pytest.raises(ValueError):
+        PAPER.sample(jax.random.key(0), NOMINAL, n_ctrl, period)
+
+
+# ----------------------------------------------------------------------------- validation
+@pytest.mark.parametrize(
+    ("kwargs", "needles"),
+    [
+        ({"measurement_noise_std": (0.1, -0.1, 0, 0, 0)}, ["measurement_noise_std[1]", "-0.1",
+                                                           "negative", ">= 0"]),
+        ({"measurement_noise_std": (0.1, 0.1)}, ["measurement_noise_std", "2 values", "5"]),
+        ({"initial_offset_std": 0.1}, ["initial_offset_std", "list of 5"]),
+        ({"initial_offset_std": (0, 0, math.nan, 0, 0)}, ["initial_offset_std[2]", "finite"]),
+        ({"disturbance_std": math.inf}, ["disturbance_std[0]", "finite"]),
+        ({"disturbance_bias": (0.1, 0.1, 0.1)}, ["disturbance_bias", "3 values", "2"]),
+        ({"disturbance_bias": "0.1"}, ["disturbance_bias", "str"]),
+        ({"disturbance_bound": -1.0}, ["disturbance_bound[0]", "negative"]),
+        ({"disturbance_cutoff": 0.0}, ["disturbance_cutoff", "> 0 Hz"]),
+        ({"disturbance_cutoff": True}, ["disturbance_cutoff", "bool"]),
+        ({"param_spread": {"M": 1.0}}, ["param_spread.M", "1.0", "0 <= w < 1"]),
+        ({"param_spread": {"a": -0.1}}, ["param_spread.a", "-0.1", "0 <= w < 1"]),
+        ({"param_spread": {"mass": 0.1}}, ["param_spread", "'mass'", "M, Iz, Iw"]),
+        ({"param_spread": 0.2}, ["param_spread", "float"]),
+        ({"name": 3}, ["name", "string"]),
+    ],
+)
+def test_constructor_validation(kwargs, needles):
+    with pytest.raises(ValueError) as info:
+        Scenario(**kwargs)
+    for needle in needles:
+        assert needle in str(info.value), (needle, str(info.value))
+
+
+def test_scalar_broadcast_and_tuples():
+    sc = Scenario(disturbance_bias=0.01, disturbance_std=[0.0, 0.02], disturbance_bound=0.1,
+                  measurement_noise_std=np.zeros(5))
+    assert sc.disturbance_bias == (0.01, 0.01) and sc.disturbance_std == (0.0, 0.02)
+    assert sc.disturbance_bound == (0.1, 0.1)
+    assert sc.measurement_noise_std == (0.0,) * 5 and isinstance(sc.param_spread, ParamSpread)
+    hash(sc)
+
+
+# ------------------------------------------------------------------------------ registry
+def test_registry():
+    assert {"nominal", "paper", "params_only", "disturbance_only", "noise_only",
+            "offset_only"} <= set(SCENARIOS)
+    for name, sc in SCENARIOS.items():
+        assert sc.name == name and get_scenario(name) is sc and sc.description
+        r = sc.sample(jax.random.key(0), NOMINAL, 20, 0.001)
+        assert all(np.all(np.isfinite(x)) for x in leaves(r))
+    assert get_scenario("paper") is PAPER
+    with pytest.raises(ValueError, match="unknown scenario 'papers'.*nominal.*paper"):
+        get_scenario("papers")
+    with pytest.raises(TypeError):
+        SCENARIOS["x"] = PAPER  # type: ignore[index]
+
+
+def test_paper_magnitudes_as_documented():
+    ps = PAPER.param_spread
+    assert (ps.M, ps.Iz, ps.Iw, ps.a, ps.c_w) == (0.2,) * 5
+    assert PAPER.measurement_noise_std == (0.002, 0.002, 0.01, 0.01, 0.01)
+    assert PAPER.resolved_disturbance_bound == (0.04, 0.04)
+    assert PAPER.initial_offset_std == (0.0,) * 5
+
+
+def test_resolve_scenario(tmp_path):
+    assert resolve_scenario("paper") is PAPER
+    assert resolve_scenario(PAPER) is PAPER
+    path = save_scenario(PAPER.replace(name="mine"), tmp_path / "mine.toml")
+    assert resolve_scenario(str(path)) == PAPER.replace(name="mine")
+    assert resolve_scenario(path) == PAPER.replace(name="mine")
+    with pytest.raises(ValueError, match="neither a built-in"):
+        resolve_scenario("no_such_thing")
+    with pytest.raises(ValueError, match="cannot read"):
+        resolve_scenario(str(tmp_path / "missing.json"))
+
+
+# --------------------------------------------------------------------------------- files
+CUSTOM = Scenario(
+    name="custom-ünï \"quoted\" \\ path",
+    description="line one\nline two\ttab \x7f",
+    param_spread={"M": 0.123456789012345, "c_w": 1e-7},
+    disturbance_bias=(1e-3, 2.5e-3),
+    disturbance_std=(0.0, 1 / 3),
+    disturbance_cutoff=1.5,
+    measurement_noise_std=(1e-16, 0.002, 0.01, 0.0, 12345.678),
+)
+
+
+@pytest.mark.parametrize("suffix", [".toml", ".json"])
+@pytest.mark.parametrize("scenario", [*SCENARIOS.values(), CUSTOM], ids=lambda s: s.name[:8])
+def test_file_round_trip(tmp_path, suffix, scenario):
+    path = save_scenario(scenario, tmp_path / f"scn{suffix}")
+    assert load_scenario(path) == scenario
+    assert Scenario.from_dict(json.loads(json.dumps(scenario.to_dict()))) == scenario
+
+
+def test_load_minimal_toml_and_json(tmp_path):
+    (tmp_path / "lab.toml").write_text(
+        'disturbance_std = 0.01\nmeasurement_noise_std = [0, 0, 0.01, 0, 0]\n'
+        "[param_spread]\nM = 0.2\n",
+        encoding="utf-8",
+    )
+    sc = load_scenario(tmp_path / "lab.toml")
+    assert sc.name == "lab" and sc.disturbance_std == (0.01, 0.01)
+    assert sc.param_spread == ParamSpread(M=0.2) and sc.disturbance_bound is None
+    (tmp_path / "lab.json").write_text(json.dumps({"name": "x", "param_spread": {"a": 0.1}}))
+    assert load_scenario(tmp_path / "lab.json") == Scenario(name="x", param_spread={"a": 0.1})
+    assert set(PAPER.to_dict()) == set(scenario_keys())
+
+
+BAD_FILES = [
+    # (file name, contents, words the message must contain)
+    ("unknown.toml", "noise = 0.1\n", ["unknown.toml", "'noise'", "measurement_noise_std"]),
+    ("unknown.json", '{"param_spread": {"mass": 0.1}}', ["unknown.json", "'mass'", "Iz"]),
+    ("neg.toml", "measurement_noise_std = [0.1, -0.1, 0, 0, 0]\n",
+     ["neg.toml", "measurement_noise_std[1]", "negative"]),
+    ("neg.json", '{"disturbance_std": -1}', ["neg.json", "disturbance_std", "negative"]),
+    ("wide.toml", "[param_spread]\nM = 1.0\n", ["wide.toml", "param_spread.M", "0 <= w < 1"]),
+    ("wide.json", '{"param_spread": {"a": 2}}', ["wide.json", "param_spread.a", "0 <= w < 1"]),
+    ("type.toml", 'disturbance_cutoff = "fast"\n', ["type.toml", "disturbance_cutoff", "str"]),
+    ("type.json", '{"initial_offset_std": [0, 0, true, 0, 0]}',
+     ["type.json", "initial_offset_std[2]", "bool"]),
+    ("table.toml", "param_spread = 0.2\n", ["table.toml", "param_spread", "table"]),
+    ("length.toml", "measurement_noise_std = [0.1]\n",
+     ["length.toml", "measurement_noise_std", "1 values"]),
+    ("nan.json", '{"disturbance_bias": NaN}', ["nan.json", "disturbance_bias", "finite"]),
+    ("syntax.toml", "measurement_noise_std = [\n", ["syntax.toml", "not valid TOML"]),
+    ("syntax.json", "{", ["syntax.json", "not valid JSON"]),
+    ("array.json", "[1, 2]", ["array.json", "expected a table"]),
+    ("scn.yaml", "name: x\n", ["scn.yaml", "extension", ".toml"]),
+]
+
+
+@pytest.mark.parametrize(("fname", "text", "needles"), BAD_FILES, ids=[b[0] for b in BAD_FILES])
+def test_bad_files_raise(tmp_path, fname, text, needles):
+    path = tmp_path / fname
+    path.write_text(text, encoding="utf-8")
+    with pytest.raises(ValueError) as info:
+        load_scenario(path)
+    for needle in needles:
+        assert needle in str(info.value), (needle, str(info.value))
+
+
+def test_missing_file_raises(tmp_path):
+    with pytest.raises(ValueError, match=r"missing\.toml.*cannot read"):
+        load_scenario(tmp_path / "missing.toml")

@@ -1,0 +1,39 @@
+"""Controllers and their registry (``--ctrl fl|smc|fsmc|torque``).
+
+See :mod:`wmrjax.controllers.base` for the interface every controller follows.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from wmrjax.controllers.base import Controller, computed_torque, tracking_errors
+from wmrjax.controllers.feedback_linearization import FeedbackLinearization, FLGains
+from wmrjax.controllers.open_loop import OpenLoopTorque, TorqueGains
+
+__all__ = [
+    "CONTROLLERS",
+    "Controller",
+    "FLGains",
+    "FeedbackLinearization",
+    "OpenLoopTorque",
+    "TorqueGains",
+    "computed_torque",
+    "get_controller",
+    "tracking_errors",
+]
+
+CONTROLLERS: dict[str, Any] = {
+    "fl": FeedbackLinearization,
+    "torque": OpenLoopTorque,
+}
+
+
+def get_controller(name: str, **options: Any) -> Controller:
+    """A controller by registry name, with its static options (e.g. ``switch="sign"``)."""
+    if name not in CONTROLLERS:
+        raise ValueError(f"unknown controller {name!r}; allowed: {', '.join(CONTROLLERS)}")
+    try:
+        return CONTROLLERS[name](**options)
+    except TypeError as err:
+        raise ValueError(f"controller {name!r}: bad options {options}: {err}") from None

@@ -1,0 +1,353 @@
+"""Reference trajectories ``q_d(t) = (X_d, Y_d)`` for the CoM, with exact derivatives.
+
+A reference is a pytree (its numbers are leaves, so ``grad``/``vmap`` reach them) with
+``position(t) -> (2,)`` for a scalar time ``t`` in seconds. Velocities and accelerations
+come from forward-mode autodiff in ``t`` (exact, no finite differences), and
+:meth:`Reference.sample` evaluates everything on an array of times at once: the
+reference does not depend on the robot's state, so rollouts sample it on the control
+grid before the time loop.
+
+Headings (radians, the module convention of :mod:`wmrjax.dynamics`: ``theta = 0`` faces
++Y, ``f = (-sin theta, cos theta)``):
+
+* ``heading(t)`` is the reference's own heading: the paper's ``psi_d`` for
+  :class:`PaperReference`, the tangent heading for the other paths.
+* :func:`model_heading` is the heading *consistent with this model*: the heading a robot
+  whose CoM tracks ``q_d`` exactly would have. It solves the zero dynamics
+  ``thetadot = n(theta) . qdot_d / a`` (the rolling constraint) from a given initial
+  heading. For the paper's path it settles at ``psi_d + delta*``, with
+  ``delta* = -2 atan(a / (50 R))`` (MODEL.md); :meth:`PaperReference.model_heading`
+  gives it in closed form.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from wmrjax.pytree import is_concrete, pytree_dataclass, static_field
+
+__all__ = [
+    "REFERENCES",
+    "Circle",
+    "FigureEight",
+    "PaperReference",
+    "RefSample",
+    "Reference",
+    "Waypoints",
+    "get_reference",
+    "model_heading",
+    "paper_reference",
+]
+
+Array = Any
+
+
+@pytree_dataclass
+class RefSample:
+    """The reference at one or many times (leading axes ``...``).
+
+    Attributes:
+        t: (...) time, s.
+        q: (..., 2) desired CoM position ``(X_d, Y_d)``, m.
+        qd: (..., 2) desired velocity, m/s.
+        qdd: (..., 2) desired acceleration, m/s^2.
+        heading: (...) the reference's own heading (see module docstring), rad.
+    """
+
+    t: Array
+    q: Array
+    qd: Array
+    qdd: Array
+    heading: Array
+
+
+class Reference:
+    """Base class: subclasses define ``position(t)`` and ``heading(t)`` for scalar ``t``."""
+
+    def position(self, t: Array) -> Array:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def heading(self, t: Array) -> Array:
+        """Tangent heading: the ``theta`` whose forward direction ``f`` is along ``qdot_d``."""
+        _, qd, _ = self.derivatives(t)
+        return jnp.arctan2(-qd[0], qd[1])
+
+    def derivatives(self, t: Array) -> tuple[Array, Array, Array]:
+        """``(q_d, qdot_d, qddot_d)`` at a scalar time, by nested forward-mode autodiff."""
+
+        def pos_and_vel(tt: Array) -> tuple[Array, Array]:
+            return jax.jvp(self.position, (tt,), (jnp.ones_like(tt),))
+
+        (q, qd), (_, qdd) = jax.jvp(pos_and_vel, (t,), (jnp.ones_like(t),))
+        return q, qd, qdd
+
+    def sample(self, t: Array) -> RefSample:
+        """Evaluate the reference on an array of times ``t`` (any shape)."""
+        t = jnp.asarray(t, dtype=jnp.result_type(float))
+        flat = t.reshape(-1)
+
+        def one(tt: Array) -> tuple[Array, Array, Array, Array]:
+            q, qd, qdd = self.derivatives(tt)
+            return q, qd, qdd, self.heading(tt)
+
+        q, qd, qdd, h = jax.vmap(one)(flat)
+        shape = t.shape
+        return RefSample(
+            t=t,
+            q=q.reshape(*shape, 2),
+            qd=qd.reshape(*shape, 2),
+            qdd=qdd.reshape(*shape, 2),
+            heading=h.reshape(shape),
+        )
+
+    def model_heading(self, t: Array, a: Array, theta0: Array | None = None) -> Array:
+        """Heading consistent with the model (see :func:`model_heading`)."""
+        return model_heading(self, t, a, theta0)
+
+
+def _wrap(angle: Array) -> Array:
+    return (angle + jnp.pi) % (2 * jnp.pi) - jnp.pi
+
+
+def model_heading(reference: Reference, t: Array, a: Array, theta0: Array | None = None) -> Array:
+    """Heading of a robot whose CoM follows ``reference`` exactly, on the time grid ``t``.
+
+    Integrates ``thetadot = -(Xdot_d cos theta + Ydot_d sin theta)/a`` with RK4 between the
+    points of the 1-D increasing grid ``t`` (the grid should be fine: its spacing is the
+    integration step). ``theta0`` defaults to ``reference.heading(t[0])``.
+
+    Returns:
+        (len(t),) headings, rad (unwrapped, continuous).
+    """
+    t = jnp.asarray(t, dtype=jnp.result_type(float))
+    if theta0 is None:
+        theta0 = reference.heading(t[0])
+
+    def rate(tt: Array, th: Array) -> Array:
+        _, qd, _ = reference.derivatives(tt)
+        return -(qd[0] * jnp.cos(th) + qd[1] * jnp.sin(th)) / a
+
+    def step(th: Array, tt: tuple[Array, Array]) -> tuple[Array, Array]:
+        t0, t1 = tt
+        h = t1 - t0
+        k1 = rate(t0, th)
+        k2 = rate(t0 + h / 2, th + h / 2 * k1)
+        k3 = rate(t0 + h / 2, th + h / 2 * k2)
+        k4 = rate(t1, th + h * k3)
+        new = th + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        return new, new
+
+    theta0 = jnp.asarray(theta0, dtype=t.dtype)
+    _, rest = jax.lax.scan(step, theta0, (t[:-1], t[1:]))
+    return jnp.concatenate([theta0[None], rest])
+
+
+def _check_positive(owner: str, **values: Any) -> None:
+    for name, value in values.items():
+        if is_concrete(value):
+            arr = np.asarray(value, dtype=float)
+            if not np.all(np.isfinite(arr)) or np.any(arr <= 0):
+                raise ValueError(f"{owner}.{name}={value!r} is not allowed; allowed: finite, > 0")
+
+
+@pytree_dataclass
+class PaperReference(Reference):
+    """The paper's eq. 34 in closed form (MODEL.md).
+
+    ``psi_d(t) = 3e-4 t^3 - 7e-6 t^4 + 5e-8 t^5`` (rad),
+    ``X_d = A sin psi_d + B (cos psi_d - 1)``, ``Y_d = A (1 - cos psi_d) + B sin psi_d``:
+    a circle through the origin with centre ``(-B, A)`` and radius ``sqrt(A^2 + B^2)``
+    (2.5020 m for the defaults), starting at rest and closing one loop at t = 39.594 s.
+    ``A = 3.9596 a R / l`` and ``B = 50 R`` (m); see :func:`paper_reference`.
+    """
+
+    A: Array = 0.1
+    B: Array = 2.5
+
+    def __post_init__(self) -> None:
+        _check_positive("PaperReference", B=self.B)
+
+    @staticmethod
+    def psi(t: Array) -> Array:
+        """The paper's reference heading ``psi_d(t)`` (rad)."""
+        return t**3 * (3e-4 + t * (-7e-6 + t * 5e-8))
+
+    def position(self, t: Array) -> Array:
+        p = self.psi(t)
+        c, s = jnp.cos(p), jnp.sin(p)
+        return jnp.stack([self.A * s + self.B * (c - 1.0), self.A * (1.0 - c) + self.B * s])
+
+    def heading(self, t: Array) -> Array:
+        return self.psi(t)
+
+    def model_heading_closed_form(self, t: Array, a: Array) -> Array:
+        """Model-consistent heading from ``theta(0) = psi_d(0) = 0``, valid when ``A = a``.
+
+        With ``delta = theta - psi_d`` the zero dynamics read
+        ``d delta / d psi = -(A cos delta + B sin delta)/a - 1``; for ``A = a`` the
+        substitution ``u = tan(delta/2)`` makes it linear, ``du/dpsi = -(1 + (B/a) u)``,
+        so ``delta = 2 atan((a/B)(exp(-B psi/a) - 1))`` -> ``-2 atan(a/B)``.
+        """
+        p = self.psi(t)
+        return p + 2.0 * jnp.arctan((a / self.B) * jnp.expm1(-self.B * p / a))
+
+
+def paper_reference(params: Any = None) -> PaperReference:
+    """The paper's reference for robot ``params`` (default :class:`RobotParams`)."""
+    from wmrjax.params import RobotParams
+
+    p = RobotParams() if params is None else params
+    return PaperReference(A=3.9596 * p.a * p.R / p.l, B=50.0 * p.R)
+
+
+def _smooth_ramp_phase(t: Array, rate: Array, ramp_time: Array) -> Array:
+    """Phase whose rate rises from 0 to ``rate`` over ``ramp_time`` (C^2 smoothstep), then holds.
+
+    Rate profile ``rate * s(t/T)`` with ``s(x) = 10x^3 - 15x^4 + 6x^5`` (zero velocity,
+    acceleration and jerk at both ends of the ramp); the phase is its exact integral.
+    """
+    x = jnp.clip(t / ramp_time, 0.0, 1.0)
+    ramp_integral = ramp_time * (2.5 * x**4 - 3.0 * x**5 + x**6)  # int_0^x s(u) du * T
+    return rate * (ramp_integral + jnp.maximum(t - ramp_time, 0.0))
+
+
+@pytree_dataclass
+class Circle(Reference):
+    """A circle of ``radius`` (m) through the origin, left turns, start facing +Y at rest.
+
+    The speed along the path rises smoothly (C^2) from 0 to ``speed`` (m/s) over
+    ``ramp_time`` (s), then stays constant. Centre ``(-radius, 0)``.
+    """
+
+    radius: Array = 2.5
+    speed: Array = 0.5
+    ramp_time: Array = 5.0
+
+    def __post_init__(self) -> None:
+        _check_positive("Circle", radius=self.radius, speed=self.speed, ramp_time=self.ramp_time)
+
+    def phase(self, t: Array) -> Array:
+        return _smooth_ramp_phase(t, self.speed / self.radius, self.ramp_time)
+
+    def position(self, t: Array) -> Array:
+        p = self.phase(t)
+        return self.radius * jnp.stack([jnp.cos(p) - 1.0, jnp.sin(p)])
+
+    def heading(self, t: Array) -> Array:
+        return self.phase(t)
+
+
+@pytree_dataclass
+class FigureEight(Reference):
+    """A figure-eight (lemniscate of Gerono) of half-length ``radius`` (m) along Y.
+
+    ``X_d = -(radius/2) sin(2 phi)``, ``Y_d = radius sin(phi)``, with the phase rate rising
+    smoothly from 0 to ``2 pi / period`` (rad/s) over ``ramp_time``. One loop per
+    ``period`` seconds once the ramp is over; starts at the origin at rest.
+    """
+
+    radius: Array = 2.0
+    period: Array = 40.0
+    ramp_time: Array = 5.0
+
+    def __post_init__(self) -> None:
+        _check_positive("FigureEight", radius=self.radius, period=self.period,
+                        ramp_time=self.ramp_time)
+
+    def position(self, t: Array) -> Array:
+        p = _smooth_ramp_phase(t, 2.0 * jnp.pi / self.period, self.ramp_time)
+        return jnp.stack([-0.5 * self.radius * jnp.sin(2.0 * p), self.radius * jnp.sin(p)])
+
+    def heading(self, t: Array) -> Array:
+        # Tangent of the unit-phase-rate curve: well defined at rest, unlike atan2(qdot_d).
+        p = _smooth_ramp_phase(t, 2.0 * jnp.pi / self.period, self.ramp_time)
+        dx, dy = -self.radius * jnp.cos(2.0 * p), self.radius * jnp.cos(p)
+        return jnp.arctan2(-dx, dy)
+
+
+@pytree_dataclass
+class Waypoints(Reference):
+    """A route through sampled waypoints ``(t_k, X_k, Y_k)``: a C^2 cubic spline per axis.
+
+    Build it with :meth:`Waypoints.from_samples`. Before ``t_0`` and after ``t_last`` the
+    route holds its end points (with ``bc="clamped"``, the default, the route starts and
+    ends at rest, so this is continuous in velocity too).
+
+    Attributes:
+        knots: (K,) strictly increasing sample times, s.
+        coeffs: (K-1, 4, 2) cubic coefficients per interval and axis, in powers of
+            ``(t - t_k)``: ``c0 + c1 u + c2 u^2 + c3 u^3``.
+    """
+
+    knots: Array
+    coeffs: Array
+    bc: str = static_field(default="clamped")
+
+    @classmethod
+    def from_samples(cls, t: Any, x: Any, y: Any, bc: str = "clamped") -> Waypoints:
+        """Fit the spline. ``bc``: "clamped" (zero end velocities) or "natural" (zero end
+        accelerations). Needs at least 2 samples with strictly increasing, finite ``t``."""
+        t = np.asarray(t, dtype=float)
+        x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+        if t.ndim != 1 or x.shape != t.shape or y.shape != t.shape:
+            raise ValueError(f"Waypoints: t, x, y must be 1-D of equal length, got "
+                             f"{t.shape}, {np.shape(x)}, {np.shape(y)}")
+        pts = np.stack([x, y], -1)
+        if t.size < 2:
+            raise ValueError(f"Waypoints: need at least 2 samples, got {t.size}")
+        if not (np.all(np.isfinite(t)) and np.all(np.isfinite(pts))):
+            raise ValueError("Waypoints: t, x and y must be finite")
+        if np.any(np.diff(t) <= 0):
+            raise ValueError("Waypoints: t must be strictly increasing")
+        if bc not in ("clamped", "natural"):
+            raise ValueError(f"Waypoints: bc={bc!r} is not allowed; allowed: 'clamped', 'natural'")
+        return cls(knots=jnp.asarray(t), coeffs=jnp.asarray(_cubic_spline(t, pts, bc)), bc=bc)
+
+    def position(self, t: Array) -> Array:
+        knots = self.knots
+        tc = jnp.clip(t, knots[0], knots[-1])
+        k = jnp.clip(jnp.searchsorted(knots, tc, side="right") - 1, 0, knots.shape[0] - 2)
+        u = tc - knots[k]
+        c = self.coeffs[k]  # (4, 2)
+        return c[0] + u * (c[1] + u * (c[2] + u * c[3]))
+
+
+def _cubic_spline(t: np.ndarray, y: np.ndarray, bc: str) -> np.ndarray:
+    """Coefficients (K-1, 4, D) of the interpolating cubic spline (dense tridiagonal solve)."""
+    n = t.size
+    h = np.diff(t)
+    A = np.zeros((n, n))
+    rhs = np.zeros((n, y.shape[1]))
+    slope = np.diff(y, axis=0) / h[:, None]
+    for i in range(1, n - 1):
+        A[i, i - 1], A[i, i], A[i, i + 1] = h[i - 1], 2 * (h[i - 1] + h[i]), h[i]
+        rhs[i] = 3 * (slope[i] - slope[i - 1])
+    if bc == "natural" or n == 2 and bc == "natural":
+        A[0, 0] = A[-1, -1] = 1.0
+    else:  # clamped: first derivative zero at both ends
+        A[0, 0], A[0, 1] = 2 * h[0], h[0]
+        rhs[0] = 3 * slope[0]
+        A[-1, -2], A[-1, -1] = h[-1], 2 * h[-1]
+        rhs[-1] = -3 * slope[-1]
+    c2 = np.linalg.solve(A, rhs)  # second-order coefficients (= y''/2) at the knots
+    c1 = slope - h[:, None] * (2 * c2[:-1] + c2[1:]) / 3
+    c3 = (c2[1:] - c2[:-1]) / (3 * h[:, None])
+    return np.stack([y[:-1], c1, c2[:-1], c3], axis=1)
+
+
+REFERENCES = {
+    "paper": paper_reference,
+    "circle": lambda params=None: Circle(),
+    "figure8": lambda params=None: FigureEight(),
+}
+
+
+def get_reference(name: str, params: Any = None) -> Reference:
+    """A built-in reference by name: ``paper``, ``circle`` or ``figure8``."""
+    if name not in REFERENCES:
+        raise ValueError(f"unknown reference {name!r}; allowed: {', '.join(REFERENCES)}")
+    return REFERENCES[name](params)

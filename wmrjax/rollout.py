@@ -1,0 +1,221 @@
+"""Closed-loop rollouts: fixed-step RK4 inside one ``lax.scan``, sampled control.
+
+Time grid: the controller runs every ``control_period`` seconds (``N = t_final /
+control_period`` samples, ``t_k = k * control_period``); between samples its torque is held
+(zero-order hold) while the plant is integrated by ``substeps = control_period / dt`` RK4
+steps of ``dt``. Both ratios must be whole numbers.
+
+The reference does not depend on the state, so it is sampled on the control grid before
+the loop (the loop only reads it). The controller sees ``meas = state + noise``; the plant
+runs with its *true* parameters ``plant`` while the controller uses ``nominal``: their
+difference is the model uncertainty.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from functools import partial
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from wmrjax.controllers.base import Controller
+from wmrjax.dynamics import state_derivative
+from wmrjax.params import RobotParams
+from wmrjax.reference import Reference, model_heading
+from wmrjax.trajectory import Trajectory
+
+__all__ = ["DivergenceBound", "TimeGrid", "make_time_grid", "rk4_step", "rollout"]
+
+Array = Any
+
+
+@dataclasses.dataclass(frozen=True)
+class DivergenceBound:
+    """A run is marked diverged as soon as, at a control sample, the state or torque is
+    non-finite, or ``|q - q_d| > position_error`` (m, either axis; only for controllers
+    that track the reference, not for open-loop torque), or the CoM speed
+    ``|qdot| > speed`` (m/s), or ``|T| > torque`` (N m, either wheel)."""
+
+    position_error: float = 10.0
+    speed: float = 50.0
+    torque: float = 1.0e4
+
+
+@dataclasses.dataclass(frozen=True)
+class TimeGrid:
+    """Validated time discretisation (all in s): ``n_samples * control_period = t_final``."""
+
+    t_final: float
+    dt: float
+    control_period: float
+    n_samples: int
+    substeps: int
+
+
+def _whole_ratio(num: float, den: float) -> int | None:
+    k = round(num / den)
+    return k if k >= 1 and math.isclose(k * den, num, rel_tol=1e-9, abs_tol=0.0) else None
+
+
+def make_time_grid(t_final: float, dt: float, control_period: float | None = None) -> TimeGrid:
+    """Check and build the time grid; raises ``ValueError`` naming the bad value."""
+    for name, value in (("t_final", t_final), ("dt", dt)):
+        if not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+            raise ValueError(f"{name}={value!r} is not allowed; allowed: a finite number > 0 s")
+    control_period = dt if control_period is None else control_period
+    if (
+        not isinstance(control_period, (int, float))
+        or not math.isfinite(control_period)
+        or control_period <= 0
+    ):
+        raise ValueError(
+            f"control_period={control_period!r} is not allowed; allowed: a finite number > 0 s"
+        )
+    substeps = _whole_ratio(control_period, dt)
+    if substeps is None:
+        raise ValueError(
+            f"control_period={control_period!r} is not a whole multiple of dt={dt!r}; allowed: "
+            "control_period = k * dt with k = 1, 2, ..."
+        )
+    n = _whole_ratio(t_final, control_period)
+    if n is None:
+        raise ValueError(
+            f"t_final={t_final!r} is not a whole multiple (>= 1) of control_period="
+            f"{control_period!r}; allowed: t_final = N * control_period with N = 1, 2, ..."
+        )
+    return TimeGrid(float(t_final), float(dt), float(control_period), n, substeps)
+
+
+def rk4_step(params: RobotParams, state: Array, torque: Array, disturbance: Array | None,
+             dt: float) -> Array:
+    """One classical Runge-Kutta step of ``dt`` seconds with the torque held constant."""
+    f = partial(state_derivative, params, torque=torque, disturbance=disturbance)
+    k1 = f(state)
+    k2 = f(state + (dt / 2) * k1)
+    k3 = f(state + (dt / 2) * k2)
+    k4 = f(state + dt * k3)
+    return state + (dt / 6) * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
+def rollout(
+    controller: Controller,
+    gains: Any,
+    plant: RobotParams,
+    reference: Reference,
+    nominal: RobotParams | None = None,
+    *,
+    t_final: float = 40.0,
+    dt: float = 1e-3,
+    control_period: float | None = None,
+    state0: Array | None = None,
+    disturbance: Array | None = None,
+    measurement_noise: Array | None = None,
+    bound: DivergenceBound = DivergenceBound(),
+) -> Trajectory:
+    """Simulate the closed loop and return its :class:`~wmrjax.trajectory.Trajectory`.
+
+    Args:
+        controller: static structure (see :mod:`wmrjax.controllers`).
+        gains: the controller's gains pytree (traced: new values do not recompile).
+        plant: the true plant parameters.
+        reference: the reference trajectory (a pytree).
+        nominal: the controller's model of the plant (default: ``plant``, a perfect model).
+        t_final: horizon, s (a whole multiple of ``control_period``).
+        dt: RK4 integration step, s.
+        control_period: controller sample period, s (a whole multiple of ``dt``; default dt).
+        state0: (5,) initial state; default at rest on ``q_d(0)`` with the reference heading.
+        disturbance: (N, 2) torque disturbance ``D`` per control sample, N m (default 0).
+        measurement_noise: (N, 5) additive noise on the measured state (default 0).
+        bound: when a run counts as diverged (static).
+
+    The static arguments (controller, time grid, bound) are checked here, before any
+    compilation; the rest is one jitted ``lax.scan``.
+    """
+    grid = make_time_grid(t_final, dt, control_period)
+    if not isinstance(controller, Controller):
+        raise TypeError(f"controller={controller!r} is not a wmrjax Controller")
+    if not isinstance(plant, RobotParams):
+        raise TypeError(f"plant must be a RobotParams, got {type(plant).__name__}")
+    if nominal is not None and not isinstance(nominal, RobotParams):
+        raise TypeError(f"nominal must be a RobotParams, got {type(nominal).__name__}")
+    if not isinstance(reference, Reference):
+        raise TypeError(f"reference must be a wmrjax Reference, got {type(reference).__name__}")
+    for name, arr, width in (("disturbance", disturbance, 2), ("measurement_noise",
+                                                              measurement_noise, 5)):
+        if arr is not None and tuple(np.shape(arr))[-2:] != (grid.n_samples, width):
+            raise ValueError(
+                f"{name} has shape {np.shape(arr)}; allowed: (N, {width}) with N = "
+                f"{grid.n_samples} control samples"
+            )
+    if state0 is not None and tuple(np.shape(state0))[-1:] != (5,):
+        raise ValueError(f"state0 has shape {np.shape(state0)}; allowed: (5,)")
+    return _rollout(controller, gains, plant, reference, plant if nominal is None else nominal,
+                    state0, disturbance, measurement_noise, grid, bound)
+
+
+@partial(jax.jit, static_argnums=(0, 8, 9))
+def _rollout(controller: Controller, gains: Any, plant: RobotParams, reference: Reference,
+             nominal: RobotParams, state0: Array | None, disturbance: Array | None,
+             measurement_noise: Array | None, grid: TimeGrid,
+             bound: DivergenceBound) -> Trajectory:
+    dtype = jnp.result_type(float)
+    n, tc = grid.n_samples, grid.control_period
+    t = jnp.arange(n, dtype=dtype) * jnp.asarray(tc, dtype)
+    ref = reference.sample(t)
+    heading_model = model_heading(reference, t, nominal.a)
+    if state0 is None:
+        state0 = jnp.concatenate([ref.q[0], ref.heading[0][None], ref.qd[0]])
+    state0 = jnp.asarray(state0, dtype)
+    if disturbance is None:
+        disturbance = jnp.zeros((n, 2), dtype)
+    if measurement_noise is None:
+        measurement_noise = jnp.zeros((n, 5), dtype)
+
+    ref0 = jax.tree_util.tree_map(lambda x: x[0], ref)
+    cstate0 = controller.init(gains, nominal, state0 + measurement_noise[0], ref0, tc)
+
+    def sample_step(carry, xs):
+        state, cstate, alive, diverged_at = carry
+        ref_k, noise_k, dist_k = xs
+        meas = state + noise_k
+        torque, cstate_new, signals = controller.step(gains, cstate, nominal, meas, ref_k, tc)
+        torque = jnp.asarray(torque, dtype)
+
+        def substep(_, x):
+            return rk4_step(plant, x, torque, dist_k, grid.dt)
+
+        if grid.substeps == 1:
+            new_state = substep(0, state)
+        else:
+            new_state = jax.lax.fori_loop(0, grid.substeps, substep, state)
+
+        ok = (
+            jnp.all(jnp.isfinite(new_state))
+            & jnp.all(jnp.isfinite(torque))
+            & (jnp.all(jnp.abs(ref_k.q - state[0:2]) <= bound.position_error)
+               | (not controller.tracks_reference))
+            & (jnp.sum(state[3:5] ** 2) <= bound.speed**2)
+            & jnp.all(jnp.abs(torque) <= bound.torque)
+        )
+        still = alive & ok
+        diverged_at = jnp.where(alive & ~ok, ref_k.t, diverged_at)
+        # Freeze everything once diverged: no NaN or runaway value leaves the loop.
+        out_torque = jnp.where(still, torque, 0.0)
+        next_state = jnp.where(still, new_state, state)
+        cstate_next = jax.tree_util.tree_map(lambda a, b: jnp.where(still, a, b), cstate_new,
+                                             cstate)
+        signals = {k: jnp.where(still, v, 0.0) for k, v in signals.items()}
+        return (next_state, cstate_next, still, diverged_at), (state, out_torque, signals)
+
+    carry0 = (state0, cstate0, jnp.asarray(True), jnp.asarray(jnp.inf, dtype))
+    (final, _, alive, diverged_at), (states, torques, signals) = jax.lax.scan(
+        sample_step, carry0, (ref, measurement_noise, disturbance)
+    )
+    return Trajectory(
+        t=t, state=states, reference=ref, heading_model=heading_model, torque=torques,
+        signals=signals, final_state=final, diverged=~alive, diverged_at=diverged_at,
+    )
