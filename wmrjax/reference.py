@@ -309,7 +309,8 @@ class Waypoints(Reference):
 
     def position(self, t: Array) -> Array:
         knots = self.knots
-        tc = jnp.clip(t, knots[0], knots[-1])
+        # where, not clip: clip's derivative is 1/2 exactly at the end knots.
+        tc = jnp.where(t < knots[0], knots[0], jnp.where(t > knots[-1], knots[-1], t))
         k = jnp.clip(jnp.searchsorted(knots, tc, side="right") - 1, 0, knots.shape[0] - 2)
         u = tc - knots[k]
         c = self.coeffs[k]  # (4, 2)
