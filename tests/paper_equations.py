@@ -43,7 +43,7 @@ def rhs(params, torque_fn):
     M, Iz, I, R, l, a, c_w = params
 
     def f(t, x):
-        X, Y, th, Xd, Yd = x
+        _X, _Y, th, Xd, Yd = x
         T = np.asarray(torque_fn(t), dtype=float)
         Mm = paper_M(M, Iz, I, R, l, a, th)
         b = T - paper_V(M, Iz, I, R, l, a, th, Xd, Yd) - wheel_friction(R, l, a, c_w, th, Xd, Yd)

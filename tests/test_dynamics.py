@@ -4,10 +4,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from paper_equations import paper_M, paper_V, rhs
 from scipy.integrate import solve_ivp
 
 import wmrjax as W
-from paper_equations import paper_M, paper_V, rhs
 from wmrjax import dynamics as D
 from wmrjax.controllers import OpenLoopTorque, TorqueGains
 

@@ -1,5 +1,7 @@
 """Rollouts and feedback linearization: closed forms, gradients, transformations."""
 
+import itertools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -34,8 +36,8 @@ def test_fl_converges_to_closed_form_as_sample_period_shrinks():
                        control_period=tc, state0=S0)
         errs.append(float(np.max(np.abs(np.asarray(tr.position_error[:, 0])
                                         - _closed_form(np.asarray(tr.t))))))
-    assert all(b < a for a, b in zip(errs, errs[1:])), errs
-    ratios = [a / b for a, b in zip(errs, errs[1:])]
+    assert all(b < a for a, b in itertools.pairwise(errs)), errs
+    ratios = [a / b for a, b in itertools.pairwise(errs)]
     assert min(ratios) > 1.7, ratios  # first order in the sample period (ZOH)
 
 

@@ -81,7 +81,9 @@ class RobotParams:
             else:
                 bad = arr <= lo
             if np.any(bad):
-                raise ValueError(f"RobotParams.{name}={value!r} is out of range; allowed: {allowed}")
+                raise ValueError(
+                    f"RobotParams.{name}={value!r} is out of range; allowed: {allowed}"
+                )
 
     def replace(self, **changes: Any) -> RobotParams:
         """A copy with some fields changed (validated like the constructor)."""

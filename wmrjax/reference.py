@@ -327,7 +327,7 @@ def _cubic_spline(t: np.ndarray, y: np.ndarray, bc: str) -> np.ndarray:
     for i in range(1, n - 1):
         A[i, i - 1], A[i, i], A[i, i + 1] = h[i - 1], 2 * (h[i - 1] + h[i]), h[i]
         rhs[i] = 3 * (slope[i] - slope[i - 1])
-    if bc == "natural" or n == 2 and bc == "natural":
+    if bc == "natural" or (n == 2 and bc == "natural"):
         A[0, 0] = A[-1, -1] = 1.0
     else:  # clamped: first derivative zero at both ends
         A[0, 0], A[0, 1] = 2 * h[0], h[0]

@@ -10,6 +10,7 @@ from typing import Any
 from wmrjax.controllers.base import Controller, computed_torque, tracking_errors
 from wmrjax.controllers.feedback_linearization import FeedbackLinearization, FLGains
 from wmrjax.controllers.open_loop import OpenLoopTorque, TorqueGains
+from wmrjax.controllers.smc import SlidingModeController, SMCGains
 
 __all__ = [
     "CONTROLLERS",
@@ -17,6 +18,8 @@ __all__ = [
     "FLGains",
     "FeedbackLinearization",
     "OpenLoopTorque",
+    "SMCGains",
+    "SlidingModeController",
     "TorqueGains",
     "computed_torque",
     "get_controller",
@@ -25,6 +28,7 @@ __all__ = [
 
 CONTROLLERS: dict[str, Any] = {
     "fl": FeedbackLinearization,
+    "smc": SlidingModeController,
     "torque": OpenLoopTorque,
 }
 

@@ -1,0 +1,61 @@
+"""Shared command-line plumbing: one-line errors with exit status 2, per-axis numbers."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from typing import Any, NoReturn
+
+__all__ = ["CliError", "OneLineParser", "floats", "run_cli"]
+
+
+class CliError(Exception):
+    """A user error: printed as one line, exit status 2."""
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """argparse, but a bad option is one line on stderr (no usage dump) and exit 2."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def floats(option: str, count: tuple[int, ...], positive: bool = False,
+           nonnegative: bool = False):
+    """An argparse ``type`` for comma-separated numbers, e.g. ``--kp 25`` or ``--kp 25,20``.
+
+    ``count`` lists the allowed lengths. The returned callable raises
+    ``argparse.ArgumentTypeError`` with a message naming the option and the rule.
+    """
+
+    def parse(text: str) -> tuple[float, ...]:
+        try:
+            values = tuple(float(v) for v in text.split(","))
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"{option}={text!r} is not a comma-separated list of numbers") from None
+        if len(values) not in count:
+            allowed = " or ".join(str(c) for c in count)
+            raise argparse.ArgumentTypeError(f"{option}={text!r} needs {allowed} numbers")
+        if not all(math.isfinite(v) for v in values):
+            raise argparse.ArgumentTypeError(f"{option}={text!r} must be finite")
+        if positive and any(v <= 0 for v in values):
+            raise argparse.ArgumentTypeError(f"{option}={text!r} must be > 0")
+        if nonnegative and any(v < 0 for v in values):
+            raise argparse.ArgumentTypeError(f"{option}={text!r} must be >= 0")
+        return values
+
+    return parse
+
+
+def run_cli(main: Any, argv: list[str] | None, prog: str) -> int:
+    """Run ``main(argv)``, turning user errors into one line on stderr and status 2."""
+    try:
+        return int(main(argv) or 0)
+    except (CliError, ValueError, TypeError) as err:
+        print(f"{prog}: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"{prog}: interrupted", file=sys.stderr)
+        return 130
