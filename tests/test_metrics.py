@@ -18,9 +18,10 @@ from wmrjax.reference import RefSample  # noqa: E402
 from wmrjax.trajectory import Trajectory  # noqa: E402
 
 DT = 1e-3
+N = 4000  # synthetic runs: 4 s at 1 kHz (one N for all: eager JAX caches per shape)
 
 
-def make_traj(n=2000, dt=DT, err=None, q_ref=None, theta=None, heading=None,
+def make_traj(n=N, dt=DT, err=None, q_ref=None, theta=None, heading=None,
               heading_model=None, torque=None, diverged=False):
     """A synthetic Trajectory on ``t_k = k dt``: the robot at ``q_ref - err``."""
     t = np.arange(n) * dt
@@ -43,7 +44,7 @@ def make_traj(n=2000, dt=DT, err=None, q_ref=None, theta=None, heading=None,
                       diverged_at=jnp.asarray(np.inf if not diverged else t[n // 2]))
 
 
-def times(n=2000, dt=DT):
+def times(n=N, dt=DT):
     return np.arange(n) * dt
 
 
@@ -51,7 +52,7 @@ def times(n=2000, dt=DT):
 
 
 def test_constant_offset():
-    n = 1500
+    n = N
     tr = make_traj(n, err=np.tile([0.3, -0.4], (n, 1)),
                    q_ref=np.stack([np.linspace(0, 1, n), np.sin(np.arange(n))], 1))
     for s in (0.0, 0.7):
@@ -62,17 +63,17 @@ def test_constant_offset():
 
 
 def test_sinusoidal_error():
-    t = times(2000)  # 2 s, whole periods of 2 Hz; the samples hit the peaks
+    t = times()  # 4 s, whole periods of 2 Hz; the samples hit the peaks
     A, f = 0.2, 2.0
     err = np.stack([A * np.sin(2 * np.pi * f * t), np.zeros_like(t)], 1)
-    tr = make_traj(2000, err=err)
+    tr = make_traj(err=err)
     assert M.rms_position_error(tr) == pytest.approx(A / np.sqrt(2), rel=1e-12)
     assert M.max_position_error(tr) == pytest.approx(A, rel=1e-12)
     np.testing.assert_allclose(M.rms_axis_error(tr), [A / np.sqrt(2), 0.0], rtol=1e-12,
                                atol=1e-15)
     # A rotating error of constant norm: RMS = max = A.
     err = A * np.stack([np.cos(2 * np.pi * f * t), np.sin(2 * np.pi * f * t)], 1)
-    tr = make_traj(2000, err=err)
+    tr = make_traj(err=err)
     assert M.rms_position_error(tr) == pytest.approx(A, rel=1e-12)
     assert M.max_position_error(tr) == pytest.approx(A, rel=1e-12)
     np.testing.assert_allclose(M.rms_axis_error(tr), [A / np.sqrt(2)] * 2, rtol=1e-12)
@@ -108,7 +109,7 @@ def test_settle_time_masking():
 
 
 def test_zero_error_has_finite_gradient():
-    tr = make_traj(100)
+    tr = make_traj()
     g = jax.grad(lambda s: M.rms_position_error(tr_with_state(tr, s))
                  + M.max_position_error(tr_with_state(tr, s)))(tr.state)
     assert np.all(np.isfinite(g))
@@ -157,9 +158,9 @@ def test_unknown_heading_name():
 
 
 def test_rms_and_peak_torque():
-    t = times(2000)
+    t = times()
     A, c = 3.0, -1.5
-    tr = make_traj(2000, torque=np.stack([A * np.sin(2 * np.pi * 2.0 * t),
+    tr = make_traj(torque=np.stack([A * np.sin(2 * np.pi * 2.0 * t),
                                           np.full_like(t, c)], 1))
     np.testing.assert_allclose(M.rms_torque(tr), [A / np.sqrt(2), abs(c)], rtol=1e-12)
     np.testing.assert_allclose(M.peak_torque(tr), [A, abs(c)], rtol=1e-12)
@@ -229,9 +230,8 @@ def test_hf_fraction_known_split():
 
 def test_hf_fraction_window_leakage_of_a_ramp():
     """Why Hann is the default: a slow ramp's record ends leak through a rectangle."""
-    n = 10000
-    t = times(n)
-    tr = make_traj(n, torque=np.stack([t**2, t], 1))
+    t = times()
+    tr = make_traj(torque=np.stack([t**2, t], 1))
     rect = M.high_frequency_power_fraction(tr, window="none")
     hann = M.high_frequency_power_fraction(tr, window="hann")
     assert np.all(rect > 1e-3)
@@ -261,7 +261,7 @@ def test_bad_arguments():
 
 
 def test_metric_docs_cover_summary():
-    s = M.summarise(make_traj(100), settle_time=0.05)
+    s = M.summarise(make_traj(), settle_time=0.05)
     assert list(s) == list(M.METRIC_DOCS)
     for v in s.values():
         assert jnp.shape(v) == ()
@@ -358,27 +358,28 @@ def test_vmap_equals_loop():
                       t_final=1.0, dt=DT, state0=jnp.array([dx, 0.02, 0.1, 0.0, 0.0]))
             for kp, kd, dx in ((25.0, 10.0, 0.1), (16.0, 8.0, -0.05), (50.0, 12.0, 0.0))]
     batch = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *runs)
-    loop = [M.summarise(r, 0.5) for r in runs]
-    vm = jax.vmap(M.summarise, in_axes=(0, None))(batch, 0.5)
-    native = M.summarise(batch, 0.5)  # leading batch axes without vmap
+    summ = jax.jit(M.summarise)  # jit == eager is checked above; jit keeps this quick
+    loop = [summ(r, 0.5) for r in runs]
+    vm = jax.jit(jax.vmap(M.summarise, in_axes=(0, None)))(batch, 0.5)
+    native = summ(batch, 0.5)  # leading batch axes, without vmap
     for k in loop[0]:
         want = np.stack([np.asarray(s[k]) for s in loop])
         np.testing.assert_allclose(vm[k], want, rtol=1e-12, atol=1e-15, err_msg=k)
         np.testing.assert_allclose(native[k], want, rtol=1e-12, atol=1e-15, err_msg=k)
     want = np.stack([M.rms_axis_error(r) for r in runs])
-    np.testing.assert_allclose(jax.vmap(M.rms_axis_error)(batch), want, rtol=1e-12)
+    np.testing.assert_allclose(jax.jit(jax.vmap(M.rms_axis_error))(batch), want, rtol=1e-12)
     # Synthetic batch: a vmapped settle_time as well.
-    t = times(1000)
-    trs = [make_traj(1000, err=np.stack([a * np.sin(t), np.zeros_like(t)], 1),
+    t = times()
+    trs = [make_traj(err=np.stack([a * np.sin(t), np.zeros_like(t)], 1),
                      torque=np.stack([a * np.sin(60 * t), np.cos(t)], 1)) for a in (0.1, 0.2)]
     sb = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *trs)
     settle = jnp.array([0.0, 0.4])
-    got = jax.vmap(M.rms_position_error)(sb, settle)
-    np.testing.assert_allclose(got, [M.rms_position_error(trs[0], 0.0),
-                                     M.rms_position_error(trs[1], 0.4)], rtol=1e-12)
-    got = jax.vmap(M.high_frequency_power_fraction)(sb)
-    np.testing.assert_allclose(got, np.stack([M.high_frequency_power_fraction(x)
-                                              for x in trs]), rtol=1e-12)
+    rms = jax.jit(M.rms_position_error)
+    got = jax.jit(jax.vmap(M.rms_position_error))(sb, settle)
+    np.testing.assert_allclose(got, [rms(trs[0], 0.0), rms(trs[1], 0.4)], rtol=1e-12)
+    hf = jax.jit(M.high_frequency_power_fraction)
+    got = jax.jit(jax.vmap(M.high_frequency_power_fraction))(sb)
+    np.testing.assert_allclose(got, np.stack([hf(x) for x in trs]), rtol=1e-12)
 
 
 def test_grad_through_rollout_matches_finite_differences():

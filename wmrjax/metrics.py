@@ -180,7 +180,7 @@ def _pos_error(traj: Any) -> Array:
 
 
 def rms_position_error(traj: Any, settle_time: Array = 0.0) -> Array:
-    """RMS over the samples ``t_k >= settle_time`` of the error norm ``|q_d - q|``, m. Shape (...)."""
+    """RMS of the error norm ``|q_d - q|`` over the samples ``t_k >= settle_time``, m. (...)."""
     e = _pos_error(traj)
     ms = _wmean(jnp.sum(e**2, axis=-1), settle_weights(traj, settle_time), axis=-1)
     return _safe_sqrt(ms)
@@ -281,8 +281,8 @@ def chattering_index(traj: Any, settle_time: Array = 0.0) -> Array:
     :func:`torque_total_variation` (the total variation of the torque per second of run).
 
     Zero for a constant torque; a smooth controller scores about the mean ``|dT/dt|`` it
-    needs to follow the reference, a switching one adds about ``2 * amplitude`` per
-    switch per second.
+    needs to follow the reference; a torque switching between ``±A`` adds ``2 A`` per
+    switch, i.e. ``2 A`` times its switching rate (switches per second).
     """
     return jnp.mean(torque_total_variation(traj, settle_time), axis=-1)
 

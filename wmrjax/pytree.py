@@ -11,6 +11,12 @@ from __future__ import annotations
 import dataclasses
 from typing import Any, TypeVar
 
+try:  # Python >= 3.11; it only informs type checkers
+    from typing import dataclass_transform
+except ImportError:  # pragma: no cover
+    def dataclass_transform(**kwargs: Any) -> Any:  # type: ignore[no-redef]
+        return lambda f: f
+
 import jax
 import numpy as np
 
@@ -37,6 +43,7 @@ def is_concrete(x: Any) -> bool:
     return True
 
 
+@dataclass_transform(frozen_default=True, field_specifiers=(dataclasses.field, static_field))
 def pytree_dataclass(cls: type[T]) -> type[T]:
     """Make ``cls`` a frozen dataclass registered as a pytree (see the module docstring)."""
     cls = dataclasses.dataclass(frozen=True)(cls)

@@ -76,8 +76,13 @@ def computed_torque(nominal: Any, meas: Array, qdd_cmd: Array) -> Array:
     )
 
 
-def check_gains(gains: Any, owner: str, strictly_positive: tuple[str, ...]) -> None:
+def check_gains(gains: Any, owner: str, strictly_positive: tuple[str, ...],
+                scalars: tuple[str, ...] = ()) -> None:
     """Validate concrete gain values: finite, positive, scalar or per axis (shape (2,)).
+
+    Concrete per-axis gains given as one number are broadcast to shape (2,), so that every
+    gains pytree of a controller has the same structure and shapes (no recompilation, and
+    runs can be stacked into batches); the names in ``scalars`` stay 0-d.
 
     Traced values (under ``jit``/``vmap``/``grad``) are not checked: they come from code
     that already validated its inputs.
@@ -87,7 +92,10 @@ def check_gains(gains: Any, owner: str, strictly_positive: tuple[str, ...]) -> N
         if not is_concrete(value):
             continue
         arr = np.asarray(value, dtype=float)
-        if isinstance(value, (tuple, list, int, float)):
+        if name not in scalars and arr.ndim == 0:
+            arr = np.full(2, float(arr))
+            object.__setattr__(gains, name, arr)
+        elif isinstance(value, (tuple, list, int, float)):
             # One leaf per gain (an array), whatever the user typed: a stable tree structure.
             object.__setattr__(gains, name, arr)
         if arr.ndim > 0 and arr.shape[-1] not in (1, 2):

@@ -45,7 +45,8 @@ class SMCGains:
     temperature: Any = 0.01
 
     def __post_init__(self) -> None:
-        check_gains(self, "SMCGains", ("kp", "ki", "kd", "rho", "phi", "temperature"))
+        check_gains(self, "SMCGains", ("kp", "ki", "kd", "rho", "phi", "temperature"),
+                    scalars=("temperature",))
 
 
 @dataclasses.dataclass(frozen=True)
