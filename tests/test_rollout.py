@@ -142,3 +142,22 @@ def test_divergence_is_flagged_and_frozen():
     assert bool(tr.diverged)
     assert 0.0 <= float(tr.diverged_at) < 2.0
     assert all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree_util.tree_leaves(tr))
+
+
+def test_checkpointed_rollout_and_gradient_are_identical():
+    from wmrjax.rollout import sqrt_segment
+
+    assert sqrt_segment(40000) == 200 and sqrt_segment(500) == 20
+
+    def cost(kp, seg):
+        tr = W.rollout(FL, FLGains(kp=kp, kd=10.0), P, REF, nominal=P.replace(M=9.0),
+                       t_final=0.5, dt=1e-3, state0=S0, checkpoint_every=seg)
+        return jnp.mean(tr.position_error**2) + jnp.mean(tr.torque**2), tr
+
+    kp = jnp.array([25.0, 30.0])
+    (c0, t0), g0 = jax.value_and_grad(cost, has_aux=True)(kp, None)
+    (c1, t1), g1 = jax.value_and_grad(cost, has_aux=True)(kp, 20)
+    np.testing.assert_allclose(t0.state, t1.state, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(g0, g1, rtol=1e-12)
+    with pytest.raises(ValueError, match="checkpoint_every=7"):
+        cost(kp, 7)

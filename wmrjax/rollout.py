@@ -28,7 +28,7 @@ from wmrjax.params import RobotParams
 from wmrjax.reference import Reference, model_heading
 from wmrjax.trajectory import Trajectory
 
-__all__ = ["DivergenceBound", "TimeGrid", "make_time_grid", "rk4_step", "rollout"]
+__all__ = ["DivergenceBound", "TimeGrid", "make_time_grid", "rk4_step", "rollout", "sqrt_segment"]
 
 Array = Any
 
@@ -115,6 +115,7 @@ def rollout(
     disturbance: Array | None = None,
     measurement_noise: Array | None = None,
     bound: DivergenceBound = DivergenceBound(),
+    checkpoint_every: int | None = None,
 ) -> Trajectory:
     """Simulate the closed loop and return its :class:`~wmrjax.trajectory.Trajectory`.
 
@@ -131,6 +132,12 @@ def rollout(
         disturbance: (N, 2) torque disturbance ``D`` per control sample, N m (default 0).
         measurement_noise: (N, 5) additive noise on the measured state (default 0).
         bound: when a run counts as diverged (static).
+        checkpoint_every: for reverse-mode gradients through long runs: split the time loop
+            into segments of this many control samples and rematerialise each segment on
+            the backward pass (``jax.checkpoint``), so the stored residuals are one carry
+            per segment plus one segment's steps: O(sqrt(N)) memory with
+            :func:`sqrt_segment`. Must divide ``N``. Results equal the plain loop to
+            rounding (a different compilation may fuse differently).
 
     The static arguments (controller, time grid, bound) are checked here, before any
     compilation; the rest is one jitted ``lax.scan``.
@@ -153,15 +160,32 @@ def rollout(
             )
     if state0 is not None and tuple(np.shape(state0))[-1:] != (5,):
         raise ValueError(f"state0 has shape {np.shape(state0)}; allowed: (5,)")
+    if checkpoint_every is not None and (
+        not isinstance(checkpoint_every, int) or checkpoint_every < 1
+        or grid.n_samples % checkpoint_every
+    ):
+        raise ValueError(
+            f"checkpoint_every={checkpoint_every!r} is not allowed; allowed: a whole number of "
+            f"control samples dividing N = {grid.n_samples} (e.g. {sqrt_segment(grid.n_samples)})"
+        )
     return _rollout(controller, gains, plant, reference, plant if nominal is None else nominal,
-                    state0, disturbance, measurement_noise, grid, bound)
+                    state0, disturbance, measurement_noise, grid, bound, checkpoint_every)
 
 
-@partial(jax.jit, static_argnums=(0, 8, 9))
+def sqrt_segment(n: int) -> int:
+    """The divisor of ``n`` closest to ``sqrt(n)``: the checkpoint segment length that
+    balances stored carries (``n / L``) against one segment's residuals (``L``)."""
+    root = math.isqrt(n)
+    divisors = [d for d in range(1, root + 1) if n % d == 0]
+    divisors += [n // d for d in divisors]
+    return min(divisors, key=lambda d: (abs(d - math.sqrt(n)), d))
+
+
+@partial(jax.jit, static_argnums=(0, 8, 9, 10))
 def _rollout(controller: Controller, gains: Any, plant: RobotParams, reference: Reference,
              nominal: RobotParams, state0: Array | None, disturbance: Array | None,
              measurement_noise: Array | None, grid: TimeGrid,
-             bound: DivergenceBound) -> Trajectory:
+             bound: DivergenceBound, checkpoint_every: int | None) -> Trajectory:
     dtype = jnp.result_type(float)
     n, tc = grid.n_samples, grid.control_period
     t = jnp.arange(n, dtype=dtype) * jnp.asarray(tc, dtype)
@@ -212,9 +236,20 @@ def _rollout(controller: Controller, gains: Any, plant: RobotParams, reference: 
         return (next_state, cstate_next, still, diverged_at), (state, out_torque, signals)
 
     carry0 = (state0, cstate0, jnp.asarray(True), jnp.asarray(jnp.inf, dtype))
-    (final, _, alive, diverged_at), (states, torques, signals) = jax.lax.scan(
-        sample_step, carry0, (ref, measurement_noise, disturbance)
-    )
+    xs = (ref, measurement_noise, disturbance)
+    if checkpoint_every is None:
+        carry, ys = jax.lax.scan(sample_step, carry0, xs)
+    else:
+        seg = checkpoint_every
+
+        @jax.checkpoint
+        def segment(c, xs_seg):
+            return jax.lax.scan(sample_step, c, xs_seg)
+
+        split = jax.tree_util.tree_map(lambda x: x.reshape(n // seg, seg, *x.shape[1:]), xs)
+        carry, ys = jax.lax.scan(segment, carry0, split)
+        ys = jax.tree_util.tree_map(lambda y: y.reshape(n, *y.shape[2:]), ys)
+    (final, _, alive, diverged_at), (states, torques, signals) = carry, ys
     return Trajectory(
         t=t, state=states, reference=ref, heading_model=heading_model, torque=torques,
         signals=signals, final_state=final, diverged=~alive, diverged_at=diverged_at,
