@@ -1,0 +1,63 @@
+"""Ensembles of noisy rollouts: one scenario realisation per PRNG key, under ``vmap``.
+
+``ensemble_rollout(controller, gains, scenario, keys, ...)`` draws, for each key, the
+true plant, the torque disturbance, the measurement noise and the initial-state offset
+from :mod:`wmrjax.scenarios`, and simulates the closed loop with the controller keeping
+the ``nominal`` model. Keys, not arrays of draws, go through ``vmap``: nothing of size
+``n_runs x N`` is made before the loop needs it.
+
+The initial state of a run is at rest on ``q_d(0)`` with the reference heading, plus the
+realisation's offset (and ``offset0``, a deterministic offset shared by all runs).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+
+from wmrjax.params import RobotParams
+from wmrjax.reference import Reference
+from wmrjax.rollout import DivergenceBound, make_time_grid, rollout
+from wmrjax.trajectory import Trajectory
+
+__all__ = ["ensemble_rollout", "initial_state", "run_one"]
+
+Array = Any
+
+
+def initial_state(reference: Reference, offset: Array) -> Array:
+    """At rest on ``q_d(0)`` with the reference heading, plus ``offset`` (5,)."""
+    s = reference.sample(jnp.zeros(1))
+    base = jnp.concatenate([s.q[0], s.heading, s.qd[0]])
+    return base + offset
+
+
+def run_one(controller: Any, gains: Any, scenario: Any, key: Array, nominal: RobotParams,
+            reference: Reference, *, t_final: float, dt: float,
+            control_period: float | None = None, offset0: Array | None = None,
+            bound: DivergenceBound = DivergenceBound(),
+            checkpoint_every: int | None = None) -> Trajectory:
+    """One run of the ensemble: the realisation drawn from ``key``."""
+    grid = make_time_grid(t_final, dt, control_period)
+    real = scenario.sample(key, nominal, grid.n_samples, grid.control_period)
+    offset = real.state_offset if offset0 is None else real.state_offset + offset0
+    return rollout(
+        controller, gains, real.plant, reference, nominal, t_final=t_final, dt=dt,
+        control_period=control_period, state0=initial_state(reference, offset),
+        disturbance=real.disturbance, measurement_noise=real.measurement_noise, bound=bound,
+        checkpoint_every=checkpoint_every,
+    )
+
+
+def ensemble_rollout(controller: Any, gains: Any, scenario: Any, keys: Array,
+                     nominal: RobotParams, reference: Reference, **kwargs: Any) -> Trajectory:
+    """``vmap`` of :func:`run_one` over ``keys`` (shape (n, 2) or typed keys (n,)).
+
+    Returns a batched :class:`Trajectory` (leading axis n). Keyword arguments are those of
+    :func:`run_one`. Gains, nominal parameters and the reference are shared by all runs.
+    """
+    make_time_grid(kwargs["t_final"], kwargs["dt"], kwargs.get("control_period"))
+    return jax.vmap(lambda k: run_one(controller, gains, scenario, k, nominal, reference,
+                                      **kwargs))(keys)
