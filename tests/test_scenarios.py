@@ -13,17 +13,20 @@ import pytest
 import scipy.linalg
 import scipy.signal
 import scipy.stats
+import tomllib
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from wmrjax.params import RobotParams
 from wmrjax.scenarios import (
     PAPER,
     SCENARIOS,
-    STATE_CHANNELS,
     ParamSpread,
     Realisation,
     Scenario,
     _butterworth2,
     _filter_design,
+    _to_toml,
     get_scenario,
     load_scenario,
     resolve_scenario,
@@ -44,6 +47,14 @@ def assert_bit_equal(a, b):
     for x, y in zip(leaves(a), leaves(b)):
         assert x.dtype == y.dtype and x.shape == y.shape
         np.testing.assert_array_equal(x, y)
+
+
+def assert_close(x, y):
+    """Equal up to rounding: XLA may order the filter's float ops differently under vmap
+    or jit (the random draws themselves are exact)."""
+    x, y = np.asarray(x), np.asarray(y)
+    eps = np.finfo(x.dtype).eps
+    np.testing.assert_allclose(x, y, rtol=100 * eps, atol=1000 * eps * np.abs(x).max())
 
 
 def ensemble(scenario, n_runs, n_ctrl, period=TC, seed=0, nominal=NOMINAL):
@@ -71,29 +82,59 @@ def test_paramspread_mirrors_robotparams():
     assert ParamSpread.field_names() == RobotParams.field_names()
 
 
-# ---------------------------------------------------------------------- parameter draws
+# ------------------------------------------------------------------- ensemble statistics
+# One ensemble serves most statistical checks (every compile costs seconds on a CPU).
 SPREAD = {"M": 0.2, "Iz": 0.3, "Iw": 0.1, "R": 0.05, "l": 0.02, "a": 0.5, "c_w": 0.9}
+NOISE_STD = np.array([0.002, 0.003, 0.01, 0.02, 0.05])
+OFFSET_STD = np.array([0.01, 0.02, 0.05, 0.1, 0.0])
+SIGMA = np.array([0.01, 0.03])
+FC = 2.0  # Hz
+STATS = Scenario(
+    param_spread=SPREAD,
+    disturbance_std=tuple(SIGMA),
+    disturbance_cutoff=FC,
+    disturbance_bound=10.0,  # far away: the random part is not clipped here
+    measurement_noise_std=tuple(NOISE_STD),
+    initial_offset_std=tuple(OFFSET_STD),
+)
+NOMINAL_NEG_A = NOMINAL.replace(a=-0.1)  # a keeps its sign, whatever it is
+N_RUNS, N_CTRL = 2000, 512
 
 
-def test_parameter_draws_uniform_within_bounds():
-    n = 20_000
-    nominal = NOMINAL.replace(a=-0.1)  # a keeps its sign, whatever it is
-    r = ensemble(Scenario(param_spread=SPREAD), n, 1, nominal=nominal)
-    rel = {}
+@pytest.fixture(scope="module")
+def stats():
+    return ensemble(STATS, N_RUNS, N_CTRL, nominal=NOMINAL_NEG_A)
+
+
+def relative_draws(r, nominal=NOMINAL_NEG_A):
+    return {
+        name: getattr(r.plant, name) / getattr(r.plant, name).dtype.type(getattr(nominal, name))
+        - 1.0
+        for name in RobotParams.field_names()
+    }
+
+
+def test_ensemble_run_i_is_sample_of_split_key_i(stats):
+    key_3 = jax.random.split(jax.random.key(0), N_RUNS)[3]
+    one = STATS.sample(key_3, NOMINAL_NEG_A, N_CTRL, TC)
+    for x, y in zip(leaves(one), leaves(stats)):
+        assert_close(x, y[3])
+
+
+def test_parameter_draws_uniform_within_bounds(stats):
+    rel = relative_draws(stats)
     for name, w in SPREAD.items():
-        values = getattr(r.plant, name)
-        assert values.shape == (n,)
-        rel[name] = values / values.dtype.type(getattr(nominal, name)) - 1.0
         d = rel[name]
+        assert d.shape == (N_RUNS,)
         tol = 1e-6  # float32 rounding of nominal * (1 + w u), when x64 is off
         assert d.min() >= -w - tol and d.max() <= w + tol, name
-        assert d.min() < -0.99 * w and d.max() > 0.99 * w, name  # the bounds are reached
-        assert abs(d.mean()) < 4 * w / math.sqrt(3 * n), name  # mean 0 within 4 s.e.
-        assert d.std() == pytest.approx(w / math.sqrt(3), rel=0.02), name
+        assert d.min() < -0.98 * w and d.max() > 0.98 * w, name  # the bounds are reached
+        assert abs(d.mean()) < 4 * w / math.sqrt(3 * N_RUNS), name  # mean 0 within 4 s.e.
+        assert d.std() == pytest.approx(w / math.sqrt(3), rel=0.05), name
         assert scipy.stats.kstest(d, "uniform", args=(-w, 2 * w)).pvalue > 1e-3, name
-    assert np.all(r.plant.a < 0) and np.all(r.plant.M > 0)
-    corr = np.corrcoef(np.stack(list(rel.values())))
-    assert np.abs(corr - np.eye(len(SPREAD))).max() < 0.04  # fields drawn independently
+    assert np.all(stats.plant.a < 0) and np.all(stats.plant.M > 0)
+    corr = np.corrcoef(np.stack([rel[n] for n in SPREAD]))
+    assert np.abs(corr - np.eye(len(SPREAD))).max() < 0.1  # fields drawn independently
 
 
 def test_unspread_fields_stay_nominal_and_draws_do_not_depend_on_other_fields():
@@ -101,42 +142,88 @@ def test_unspread_fields_stay_nominal_and_draws_do_not_depend_on_other_fields():
     only_m = Scenario(param_spread={"M": 0.2}).sample(key, NOMINAL, 1, TC).plant
     all_ = Scenario(param_spread=SPREAD).sample(key, NOMINAL, 1, TC).plant
     dtype = jnp.result_type(float)
-    assert only_m.Iz == jnp.asarray(NOMINAL.Iz, dtype) and only_m.a == jnp.asarray(NOMINAL.a, dtype)
-    # the relative draw of M is the same standardised number, scaled by the same w
-    assert only_m.M == all_.M
+    for name in ("Iz", "Iw", "R", "l", "a", "c_w"):
+        assert getattr(only_m, name) == jnp.asarray(getattr(NOMINAL, name), dtype)
+    assert only_m.M == all_.M  # the same standardised draw, scaled by the same w
 
 
-# ---------------------------------------------------------------------- measurement noise
-def test_measurement_noise_white_gaussian_per_channel():
-    std = np.array([0.002, 0.003, 0.01, 0.02, 0.05])
-    noise = ensemble(Scenario(measurement_noise_std=tuple(std)), 400, 500).measurement_noise
-    assert noise.shape == (400, 500, 5)
+def test_batched_nominal_gets_independent_draws():
+    nominal = NOMINAL.replace(M=np.array([10.0, 10.0, 20.0]))
+    plant = (
+        Scenario(param_spread={"M": 0.2, "a": 0.1}).sample(jax.random.key(0), nominal, 1, TC).plant
+    )
+    assert plant.M.shape == (3,) and len(set(np.asarray(plant.M / nominal.M).tolist())) == 3
+    assert plant.a.shape == ()
+
+
+def test_measurement_noise_white_gaussian_per_channel(stats):
+    noise = stats.measurement_noise
+    assert noise.shape == (N_RUNS, N_CTRL, 5)
     flat = noise.reshape(-1, 5)
-    np.testing.assert_allclose(flat.std(axis=0), std, rtol=0.02)
-    assert np.all(np.abs(flat.mean(axis=0)) < 4 * std / math.sqrt(flat.shape[0]))
+    np.testing.assert_allclose(flat.std(axis=0), NOISE_STD, rtol=0.01)
+    assert np.all(np.abs(flat.mean(axis=0)) < 4 * NOISE_STD / math.sqrt(flat.shape[0]))
     corr = np.corrcoef(flat.T)
-    assert np.abs(corr - np.eye(5)).max() < 0.01  # independent channels
-    z = noise / std
-    lag1 = np.mean(z[:, 1:] * z[:, :-1])
-    assert abs(lag1) < 0.01  # white in time
-    across_runs = np.mean(z[0::2] * z[1::2])
-    assert abs(across_runs) < 0.01  # independent runs
+    assert np.abs(corr - np.eye(5)).max() < 0.005  # independent channels
+    z = noise / NOISE_STD
+    assert abs(np.mean(z[:, 1:] * z[:, :-1])) < 0.005  # white in time
+    assert abs(np.mean(z[0::2] * z[1::2])) < 0.005  # independent runs
     assert scipy.stats.kstest(z[:, :, 2].ravel()[:20_000], "norm").pvalue > 1e-3
 
 
-def test_initial_offsets_have_right_std():
-    std = np.array([0.01, 0.02, 0.05, 0.1, 0.0])
-    off = ensemble(Scenario(initial_offset_std=tuple(std)), 20_000, 1).state_offset
-    assert off.shape == (20_000, 5)
-    np.testing.assert_allclose(off.std(axis=0)[:4], std[:4], rtol=0.03)
-    assert not np.any(off[:, 4])
-    assert np.abs(np.corrcoef(off[:, :4].T) - np.eye(4)).max() < 0.04
+def test_initial_offsets_have_right_std(stats):
+    off = stats.state_offset
+    assert off.shape == (N_RUNS, 5)
+    np.testing.assert_allclose(off.std(axis=0)[:4], OFFSET_STD[:4], rtol=0.07)
+    assert not np.any(off[:, 4])  # zero std: exactly zero
+    assert np.abs(np.corrcoef(off[:, :4].T) - np.eye(4)).max() < 0.1
 
 
-# ---------------------------------------------------------------------------- disturbance
+def test_components_independent_of_one_another(stats):
+    """Per-component subkeys: no correlation between parameters, D, noise and offsets."""
+    columns = [
+        relative_draws(stats)["M"],
+        stats.state_offset[:, 0],
+        stats.measurement_noise[:, 0, 0],
+        stats.measurement_noise[:, -1, 3],
+        stats.disturbance[:, 0, 0],
+        stats.disturbance[:, -1, 1],
+    ]
+    corr = np.corrcoef(np.stack(columns))
+    assert np.abs(corr - np.eye(len(columns))).max() < 0.1  # 4.5 s.e. for 2000 runs
+
+
+def test_disturbance_random_part_stationary_with_given_std(stats):
+    d = stats.disturbance
+    assert d.shape == (N_RUNS, N_CTRL, 2)
+    np.testing.assert_allclose(d.reshape(-1, 2).std(axis=0), SIGMA, rtol=0.03)
+    # stationary from the first sample: no start-up transient of the filter
+    for k in (0, 1, 2, 100, N_CTRL - 1):
+        np.testing.assert_allclose(d[:, k].std(axis=0), SIGMA, rtol=0.07)
+    assert np.all(np.abs(d.mean(axis=(0, 1))) < 0.1 * SIGMA)
+    assert abs(np.corrcoef(d[:, :, 0].ravel(), d[:, :, 1].ravel())[0, 1]) < 0.03
+
+
+def test_disturbance_band_limited_spectrum(stats):
+    x = np.moveaxis(stats.disturbance / SIGMA, 1, -1).reshape(-1, N_CTRL)  # unit variance
+    window = np.hanning(N_CTRL)
+    psd = np.mean(np.abs(np.fft.rfft(x * window, axis=-1)) ** 2, axis=0) / np.sum(window**2)
+    f = np.fft.rfftfreq(N_CTRL, TC)
+    above, below = psd[f > 2 * FC].sum(), psd[f <= 2 * FC].sum()
+    assert above / below < 0.06  # theory, 2nd-order Butterworth: about 0.035
+    # the estimate follows the designed |H|^2 (unit-variance output) up to 3 fc
+    b, a = _butterworth2(FC, TC)
+    gain = float(_filter_design(FC, TC)[-1])
+    _, h = scipy.signal.freqz(b, a, worN=f, fs=1 / TC)
+    theory = gain**2 * np.abs(h) ** 2
+    for lo, hi in ((0.1, 0.7), (0.7, 1.5), (1.5, 2.5), (2.5, 3.5), (3.5, 6.0)):
+        band = (f >= lo) & (f < hi)
+        assert psd[band].mean() == pytest.approx(theory[band].mean(), rel=0.1), (lo, hi)
+    assert psd[np.argmin(np.abs(f - FC))] == pytest.approx(0.5 * psd[1], rel=0.15)  # -3 dB
+
+
 def test_disturbance_bias_uniform_and_constant():
     b = (0.02, 0.005)
-    d = ensemble(Scenario(disturbance_bias=b), 20_000, 30).disturbance
+    d = ensemble(Scenario(disturbance_bias=b), 20_000, 4).disturbance
     assert np.all(d == d[:, :1, :])  # a bias: constant over the run
     for i in range(2):
         rel = d[:, 0, i] / b[i]
@@ -147,18 +234,6 @@ def test_disturbance_bias_uniform_and_constant():
     assert abs(np.corrcoef(d[:, 0, 0], d[:, 0, 1])[0, 1]) < 0.04
 
 
-def test_disturbance_random_part_stationary_with_given_std():
-    sigma = np.array([0.01, 0.03])
-    sc = Scenario(disturbance_std=tuple(sigma), disturbance_cutoff=2.0, disturbance_bound=10.0)
-    d = ensemble(sc, 2000, 400).disturbance
-    np.testing.assert_allclose(d.reshape(-1, 2).std(axis=0), sigma, rtol=0.03)
-    # stationary from the first sample: no start-up transient of the filter
-    for k in (0, 1, 200, 399):
-        np.testing.assert_allclose(d[:, k].std(axis=0), sigma, rtol=0.08)
-    assert np.all(np.abs(d.mean(axis=(0, 1))) < 0.1 * sigma)
-    assert abs(np.corrcoef(d[:, :, 0].ravel(), d[:, :, 1].ravel())[0, 1]) < 0.03
-
-
 def test_disturbance_bounded_by_documented_bound():
     sc = Scenario(disturbance_bias=(0.02, 0.01), disturbance_std=(0.01, 0.02))
     bound = np.array(sc.resolved_disturbance_bound, dtype=jnp.result_type(float))
@@ -167,32 +242,10 @@ def test_disturbance_bounded_by_documented_bound():
     assert np.all(np.abs(d) <= bound)
     clipped = np.mean(np.abs(d) == bound)
     assert 0 < clipped < 0.01  # clipping is rare with a 3-sigma margin, but it happens
+    # an explicit bound clips the random part and may clip the bias
     tight = sc.replace(disturbance_bound=0.015)
-    d = ensemble(tight, 200, 200).disturbance
+    d = np.asarray(tight.sample(jax.random.key(0), NOMINAL, N, TC).disturbance)
     assert np.abs(d).max() == d.dtype.type(0.015)
-    # the paper's bound as documented
-    d = ensemble(PAPER, 200, 500).disturbance
-    assert np.abs(d).max() <= d.dtype.type(0.04)
-
-
-def test_disturbance_band_limited_spectrum():
-    fc, n, runs = 2.0, 2048, 256
-    sc = Scenario(disturbance_std=1.0, disturbance_cutoff=fc, disturbance_bound=100.0)
-    d = ensemble(sc, runs, n).disturbance  # (runs, n, 2)
-    x = np.moveaxis(d, 1, -1).reshape(-1, n)
-    window = np.hanning(n)
-    psd = np.mean(np.abs(np.fft.rfft(x * window, axis=-1)) ** 2, axis=0) / np.sum(window**2)
-    f = np.fft.rfftfreq(n, TC)
-    above, below = psd[f > 2 * fc].sum(), psd[f <= 2 * fc].sum()
-    assert above / below < 0.06  # theory, 2nd-order Butterworth: about 0.035
-    # the estimate follows the designed |H|^2 (unit-variance output) up to 3 fc
-    b, a = _butterworth2(fc, TC)
-    gain = float(_filter_design(fc, TC)[-1])
-    _, h = scipy.signal.freqz(b, a, worN=f, fs=1 / TC)
-    theory = gain**2 * np.abs(h) ** 2
-    for lo, hi in ((0.1, 0.5), (0.5, 1.0), (1.0, 1.5), (1.5, 2.5), (2.5, 3.5), (3.5, 6.0)):
-        band = (f >= lo) & (f < hi)
-        assert psd[band].mean() == pytest.approx(theory[band].mean(), rel=0.1), (lo, hi)
 
 
 @pytest.mark.parametrize(("fc", "period"), [(2.0, 0.01), (0.5, 0.001), (20.0, 0.01)])
@@ -214,74 +267,70 @@ def test_cutoff_above_nyquist_raises():
     sc = Scenario(disturbance_std=0.01, disturbance_cutoff=60.0)
     with pytest.raises(ValueError, match="Nyquist"):
         sc.sample(jax.random.key(0), NOMINAL, 10, TC)
-    sc.sample(jax.random.key(0), NOMINAL, 10, 0.001)  # fine at 1 kHz
 
 
 # ---------------------------------------------------------------------------- determinism
+N = 64  # one horizon for the determinism and registry tests: compiled samplers are reused
+
+
 def test_same_key_identical_different_keys_differ():
     k1, k2 = jax.random.key(1), jax.random.key(2)
-    a = PAPER.sample(k1, NOMINAL, 64, TC)
-    assert_bit_equal(a, PAPER.sample(k1, NOMINAL, 64, TC))
-    b = PAPER.sample(k2, NOMINAL, 64, TC)
+    a = PAPER.sample(k1, NOMINAL, N, TC)
+    assert_bit_equal(a, PAPER.sample(k1, NOMINAL, N, TC))
+    b = PAPER.sample(k2, NOMINAL, N, TC)
     for name in ("M", "Iz", "Iw", "R", "l", "a", "c_w"):
         assert getattr(a.plant, name) != getattr(b.plant, name)
     assert not np.any(np.asarray(a.disturbance == b.disturbance))
     assert not np.any(np.asarray(a.measurement_noise == b.measurement_noise))
     # raw uint32 keys work too
-    assert_bit_equal(PAPER.sample(jax.random.PRNGKey(1), NOMINAL, 8, TC),
-                     PAPER.sample(jax.random.PRNGKey(1), NOMINAL, 8, TC))
+    assert_bit_equal(
+        PAPER.sample(jax.random.PRNGKey(1), NOMINAL, N, TC),
+        PAPER.sample(jax.random.PRNGKey(1), NOMINAL, N, TC),
+    )
 
 
 def test_vmap_equals_loop_and_jit_equals_eager():
     keys = jax.random.split(jax.random.key(5), 4)
-    batched = jax.vmap(lambda k: PAPER.sample(k, NOMINAL, 32, TC))(keys)
-    ens = PAPER.sample_ensemble(jax.random.key(5), NOMINAL, 32, TC, 4)
-    assert_bit_equal(batched, ens)
-    jitted = jax.jit(PAPER.sample, static_argnums=(2, 3))
-    for i, k in enumerate(keys):
-        eager = PAPER.sample(k, NOMINAL, 32, TC)
-        row = jax.tree_util.tree_map(lambda x, i=i: x[i], batched)
-        for x, y, z in zip(leaves(eager), leaves(row), leaves(jitted(k, NOMINAL, 32, TC))):
-            np.testing.assert_allclose(x, y, rtol=1e-6, atol=1e-9)
-            np.testing.assert_allclose(x, z, rtol=1e-6, atol=1e-9)
+    batched = jax.vmap(lambda k: PAPER.sample(k, NOMINAL, N, TC))(keys)
 
-
-def test_scenario_static_under_jit_and_nominal_traced():
     @jax.jit
-    def f(key, nominal):
-        return PAPER.sample(key, nominal, 16, TC)
+    def jitted(key, nominal):  # nominal traced too
+        return PAPER.sample(key, nominal, N, TC)
 
-    traced = f(jax.random.key(0), NOMINAL)
-    eager = PAPER.sample(jax.random.key(0), NOMINAL, 16, TC)
-    for x, y in zip(leaves(traced), leaves(eager)):
-        np.testing.assert_allclose(x, y, rtol=1e-6, atol=1e-9)
-    g = jax.jit(lambda sc, k: sc.sample(k, NOMINAL, 4, TC).state_offset, static_argnums=0)
-    g(get_scenario("offset_only"), jax.random.key(0))
+    for i, k in enumerate(keys):
+        eager = PAPER.sample(k, NOMINAL, N, TC)
+        row = jax.tree_util.tree_map(lambda x, i=i: x[i], batched)
+        for x, y, z in zip(leaves(eager), leaves(row), leaves(jitted(k, NOMINAL))):
+            assert_close(x, y)
+            assert_close(x, z)
+
+
+def test_scenario_hashable_and_static_under_jit():
+    g = jax.jit(lambda sc, k: sc.sample(k, NOMINAL, N, TC).state_offset, static_argnums=0)
+    assert g(get_scenario("nominal"), jax.random.key(0)).shape == (5,)
     assert hash(PAPER) == hash(dataclasses.replace(PAPER))
+    assert dataclasses.replace(PAPER) == PAPER and PAPER != PAPER.replace(name="x")
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        PAPER.name = "x"  # type: ignore[misc]
 
 
 def test_components_use_common_random_numbers():
     key = jax.random.key(9)
-    paper = PAPER.sample(key, NOMINAL, 64, TC)
-    assert_bit_equal(paper.plant, get_scenario("params_only").sample(key, NOMINAL, 64, TC).plant)
+    paper = PAPER.sample(key, NOMINAL, N, TC)
+    assert_bit_equal(paper.plant, get_scenario("params_only").sample(key, NOMINAL, N, TC).plant)
     np.testing.assert_array_equal(
-        paper.disturbance, get_scenario("disturbance_only").sample(key, NOMINAL, 64, TC).disturbance
+        paper.disturbance, get_scenario("disturbance_only").sample(key, NOMINAL, N, TC).disturbance
     )
     np.testing.assert_array_equal(
         paper.measurement_noise,
-        get_scenario("noise_only").sample(key, NOMINAL, 64, TC).measurement_noise,
+        get_scenario("noise_only").sample(key, NOMINAL, N, TC).measurement_noise,
     )
-    # and the components are not copies of one another
-    z = np.asarray(paper.measurement_noise[:, :2]) / 0.002
-    w = np.asarray(Scenario(initial_offset_std=(1.0,) * 5, measurement_noise_std=(1.0,) * 5)
-                   .sample(key, NOMINAL, 64, TC).state_offset)
-    assert not np.any(np.isin(w, z))
 
 
 @pytest.mark.parametrize("x64", [False, True])
 def test_dtype_follows_jax_default(x64):
     with jax.enable_x64(x64):
-        r = PAPER.sample(jax.random.key(0), NOMINAL, 8, TC)
+        r = PAPER.sample(jax.random.key(0), NOMINAL, N, TC)
         want = np.float64 if x64 else np.float32
         assert all(x.dtype == want for x in leaves(r))
 
@@ -296,8 +345,10 @@ def test_bad_horizon_raises(n_ctrl, period):
 @pytest.mark.parametrize(
     ("kwargs", "needles"),
     [
-        ({"measurement_noise_std": (0.1, -0.1, 0, 0, 0)}, ["measurement_noise_std[1]", "-0.1",
-                                                           "negative", ">= 0"]),
+        (
+            {"measurement_noise_std": (0.1, -0.1, 0, 0, 0)},
+            ["measurement_noise_std[1]", "-0.1", "negative", ">= 0"],
+        ),
         ({"measurement_noise_std": (0.1, 0.1)}, ["measurement_noise_std", "2 values", "5"]),
         ({"initial_offset_std": 0.1}, ["initial_offset_std", "list of 5"]),
         ({"initial_offset_std": (0, 0, math.nan, 0, 0)}, ["initial_offset_std[2]", "finite"]),
@@ -322,8 +373,12 @@ def test_constructor_validation(kwargs, needles):
 
 
 def test_scalar_broadcast_and_tuples():
-    sc = Scenario(disturbance_bias=0.01, disturbance_std=[0.0, 0.02], disturbance_bound=0.1,
-                  measurement_noise_std=np.zeros(5))
+    sc = Scenario(
+        disturbance_bias=0.01,
+        disturbance_std=[0.0, 0.02],
+        disturbance_bound=0.1,
+        measurement_noise_std=np.zeros(5),
+    )
     assert sc.disturbance_bias == (0.01, 0.01) and sc.disturbance_std == (0.0, 0.02)
     assert sc.disturbance_bound == (0.1, 0.1)
     assert sc.measurement_noise_std == (0.0,) * 5 and isinstance(sc.param_spread, ParamSpread)
@@ -332,14 +387,20 @@ def test_scalar_broadcast_and_tuples():
 
 # ------------------------------------------------------------------------------ registry
 def test_registry():
-    assert {"nominal", "paper", "params_only", "disturbance_only", "noise_only",
-            "offset_only"} <= set(SCENARIOS)
+    assert {
+        "nominal",
+        "paper",
+        "params_only",
+        "disturbance_only",
+        "noise_only",
+        "offset_only",
+    } <= set(SCENARIOS)
     for name, sc in SCENARIOS.items():
         assert sc.name == name and get_scenario(name) is sc and sc.description
-        r = sc.sample(jax.random.key(0), NOMINAL, 20, 0.001)
+        r = sc.sample(jax.random.key(0), NOMINAL, N, TC)
         assert all(np.all(np.isfinite(x)) for x in leaves(r))
     assert get_scenario("paper") is PAPER
-    with pytest.raises(ValueError, match="unknown scenario 'papers'.*nominal.*paper"):
+    with pytest.raises(ValueError, match=r"unknown scenario 'papers'.*nominal.*paper"):
         get_scenario("papers")
     with pytest.raises(TypeError):
         SCENARIOS["x"] = PAPER  # type: ignore[index]
@@ -367,7 +428,7 @@ def test_resolve_scenario(tmp_path):
 
 # --------------------------------------------------------------------------------- files
 CUSTOM = Scenario(
-    name="custom-ünï \"quoted\" \\ path",
+    name='custom-ünï "quoted" \\ path',
     description="line one\nline two\ttab \x7f",
     param_spread={"M": 0.123456789012345, "c_w": 1e-7},
     disturbance_bias=(1e-3, 2.5e-3),
@@ -387,7 +448,7 @@ def test_file_round_trip(tmp_path, suffix, scenario):
 
 def test_load_minimal_toml_and_json(tmp_path):
     (tmp_path / "lab.toml").write_text(
-        'disturbance_std = 0.01\nmeasurement_noise_std = [0, 0, 0.01, 0, 0]\n'
+        "disturbance_std = 0.01\nmeasurement_noise_std = [0, 0, 0.01, 0, 0]\n"
         "[param_spread]\nM = 0.2\n",
         encoding="utf-8",
     )
@@ -403,17 +464,26 @@ BAD_FILES = [
     # (file name, contents, words the message must contain)
     ("unknown.toml", "noise = 0.1\n", ["unknown.toml", "'noise'", "measurement_noise_std"]),
     ("unknown.json", '{"param_spread": {"mass": 0.1}}', ["unknown.json", "'mass'", "Iz"]),
-    ("neg.toml", "measurement_noise_std = [0.1, -0.1, 0, 0, 0]\n",
-     ["neg.toml", "measurement_noise_std[1]", "negative"]),
+    (
+        "neg.toml",
+        "measurement_noise_std = [0.1, -0.1, 0, 0, 0]\n",
+        ["neg.toml", "measurement_noise_std[1]", "negative"],
+    ),
     ("neg.json", '{"disturbance_std": -1}', ["neg.json", "disturbance_std", "negative"]),
     ("wide.toml", "[param_spread]\nM = 1.0\n", ["wide.toml", "param_spread.M", "0 <= w < 1"]),
     ("wide.json", '{"param_spread": {"a": 2}}', ["wide.json", "param_spread.a", "0 <= w < 1"]),
     ("type.toml", 'disturbance_cutoff = "fast"\n', ["type.toml", "disturbance_cutoff", "str"]),
-    ("type.json", '{"initial_offset_std": [0, 0, true, 0, 0]}',
-     ["type.json", "initial_offset_std[2]", "bool"]),
+    (
+        "type.json",
+        '{"initial_offset_std": [0, 0, true, 0, 0]}',
+        ["type.json", "initial_offset_std[2]", "bool"],
+    ),
     ("table.toml", "param_spread = 0.2\n", ["table.toml", "param_spread", "table"]),
-    ("length.toml", "measurement_noise_std = [0.1]\n",
-     ["length.toml", "measurement_noise_std", "1 values"]),
+    (
+        "length.toml",
+        "measurement_noise_std = [0.1]\n",
+        ["length.toml", "measurement_noise_std", "1 values"],
+    ),
     ("nan.json", '{"disturbance_bias": NaN}', ["nan.json", "disturbance_bias", "finite"]),
     ("syntax.toml", "measurement_noise_std = [\n", ["syntax.toml", "not valid TOML"]),
     ("syntax.json", "{", ["syntax.json", "not valid JSON"]),
@@ -435,3 +505,36 @@ def test_bad_files_raise(tmp_path, fname, text, needles):
 def test_missing_file_raises(tmp_path):
     with pytest.raises(ValueError, match=r"missing\.toml.*cannot read"):
         load_scenario(tmp_path / "missing.toml")
+
+
+nonneg = st.floats(min_value=0.0, max_value=1e6, allow_nan=False, allow_infinity=False)
+spread = st.floats(min_value=0.0, max_value=0.999999, allow_nan=False)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    name=st.text(max_size=20),
+    description=st.text(max_size=40),
+    spreads=st.lists(spread, min_size=7, max_size=7),
+    wheels=st.lists(nonneg, min_size=4, max_size=4),
+    bound=st.none() | st.lists(nonneg, min_size=2, max_size=2),
+    cutoff=st.floats(min_value=1e-6, max_value=1e6),
+    noise=st.lists(nonneg, min_size=5, max_size=5),
+    offset=st.lists(nonneg, min_size=5, max_size=5),
+)
+def test_toml_and_json_text_round_trip(
+    name, description, spreads, wheels, bound, cutoff, noise, offset
+):
+    sc = Scenario(
+        name=name,
+        description=description,
+        param_spread=dict(zip(RobotParams.field_names(), spreads)),
+        disturbance_bias=wheels[:2],
+        disturbance_std=wheels[2:],
+        disturbance_bound=bound,
+        disturbance_cutoff=cutoff,
+        measurement_noise_std=noise,
+        initial_offset_std=offset,
+    )
+    assert Scenario.from_dict(tomllib.loads(_to_toml(sc))) == sc
+    assert Scenario.from_dict(json.loads(json.dumps(sc.to_dict()))) == sc

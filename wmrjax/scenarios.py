@@ -54,22 +54,69 @@ The four components
 Randomness
 ----------
 ``sample`` splits its key into one subkey per component, in a fixed order (parameters,
-disturbance bias, band-limited disturbance, measurement noise, initial offset), and the
-parameter subkey is folded with each field's index. Draws are standardised and then
-scaled, so the same key gives bit-identical realisations, and scenarios that share a
-component give that component *identically* for the same key (common random numbers: the
-plant drawn by ``params_only`` equals the plant drawn by ``paper``). Components whose
-magnitudes are all zero are exact zeros (nothing is drawn).
+disturbance bias, band-limited disturbance, measurement noise, initial offset); the
+parameter subkey gives one U(−1, 1) number per RobotParams field (always all of them,
+whatever the spreads). Draws are standardised and then scaled, so the same key gives
+bit-identical realisations, and scenarios that share a component give that component
+*identically* for the same key (common random numbers: the plant drawn by
+``params_only`` equals the plant drawn by ``paper``). Components whose magnitudes are
+all zero are exact zeros (nothing is drawn). Runs of an ensemble use different keys
+(``jax.random.split``), hence independent draws.
+
+``sample`` compiles once per (scenario, n_ctrl, control_period) and then runs from the
+cache; inside a caller's ``jit`` / ``vmap`` it is simply traced in.
 
 dtype: everything a realisation holds has JAX's default float dtype (float32 unless
 ``jax_enable_x64`` is on).
 
 Built-in scenarios
 ------------------
-``nominal``, ``paper``, ``params_only``, ``disturbance_only``, ``noise_only`` and
-``offset_only``; see :data:`SCENARIOS`, :func:`get_scenario` and the ``paper`` entry
-(:data:`PAPER`) for the magnitudes and their justification. Files: :func:`load_scenario`,
-:func:`save_scenario`; either: :func:`resolve_scenario`.
+Looked up with :func:`get_scenario` / :data:`SCENARIOS`:
+
+* ``nominal``: no departure (nominal plant; zero D, noise and offset).
+* ``paper``: the paper's "modelling uncertainties and Gaussian white noises" (Figs. 10-14)
+  plus its "unknown but bounded" exogenous input D. The paper gives no magnitudes; ours
+  are realistic values for the 10 kg robot of ``MODEL.md``, chosen without looking at
+  any controller's performance:
+
+  ==============================  ==============  ==========================================
+  quantity                        value           why
+  ==============================  ==============  ==========================================
+  M, Iz, a (relative)             ±20 %           a payload of up to ±2 kg moves mass, yaw
+                                                  inertia and CoM (±2 cm of a) together
+  Iw, c_w (relative)              ±20 %           wheel+gearbox reflected inertia and
+                                                  viscous friction are rarely identified
+                                                  better than that
+  R (relative)                    ±2 %            tyre wear / compression under load, ±1 mm
+  l (relative)                    ±1 %            tyre contact patch ~4 mm on a 0.4 m track
+  D bias, per wheel               U(±0.01) N m    a ~0.25° floor slope or a rolling
+                                                  resistance mismatch of ~0.004; 5-10 % of
+                                                  the 0.02-0.18 N m per wheel the reference
+                                                  needs (nominal model, eq. 34)
+  D random part, per wheel        σ 0.01 N m,     floor irregularities, cable drag:
+                                  cut-off 2 Hz    wavelengths >= 0.35 m at the top speed
+                                                  0.72 m/s
+  D bound                         0.04 N m        bias + 3σ; a fifth of the largest
+                                                  reference torque
+  noise X, Y                      σ 2 mm          a good indoor positioning system (mocap
+                                                  < 1 mm, UWB/odometry fusion ~1 cm)
+  noise θ                         σ 0.01 rad      gyro + magnetometer / mocap heading
+                                  (0.57°)
+  noise Ẋ, Ẏ                      σ 0.01 m/s      2 mm positions differentiated over a
+                                                  ~0.3 s smoothing window
+                                                  (√2 · 0.002 / 0.28 ≈ 0.01 m/s)
+  initial offset                  0               the paper mentions no initial error
+  ==============================  ==============  ==========================================
+
+  (Real differentiated-position noise is coloured and correlated with the position
+  noise; like the paper we model white, independent noise.)
+* ``params_only``, ``disturbance_only``, ``noise_only``: one component of ``paper`` each
+  (ablations; for the same key they reproduce that component of ``paper`` exactly).
+* ``offset_only``: initial placement error only, σ = 1 cm in X and Y, 0.01 rad in θ, at
+  rest (a robot put down by hand); not part of ``paper``.
+
+Files: :func:`load_scenario`, :func:`save_scenario`; either a name or a file:
+:func:`resolve_scenario`.
 """
 
 from __future__ import annotations
@@ -165,9 +212,7 @@ def _vector(
             f"a list of {n} non-negative numbers ({layout})"
         )
     if len(value) != n:
-        raise ValueError(
-            f"{where}={value!r} has {len(value)} values; expected {n} ({layout})"
-        )
+        raise ValueError(f"{where}={value!r} has {len(value)} values; expected {n} ({layout})")
     return tuple(
         _nonneg(v, f"{where}[{i}] ({name})", unit)
         for i, (v, name, unit) in enumerate(zip(value, names, units))
@@ -204,8 +249,9 @@ class ParamSpread:
             value = _real(getattr(self, f.name), where, allowed)
             # w >= 1 would allow zero or sign-flipped parameters (a singular mass matrix).
             if not 0.0 <= value < 1.0:
-                raise ValueError(f"{where}={getattr(self, f.name)!r} is out of range; "
-                                 f"allowed: {allowed}")
+                raise ValueError(
+                    f"{where}={getattr(self, f.name)!r} is out of range; allowed: {allowed}"
+                )
             object.__setattr__(self, f.name, value)
 
     @classmethod
@@ -233,9 +279,11 @@ class ParamSpread:
 
 
 # ------------------------------------------------------------------------- realisation
-@functools.partial(jax.tree_util.register_dataclass,
-                   data_fields=["plant", "disturbance", "measurement_noise", "state_offset"],
-                   meta_fields=[])
+@functools.partial(
+    jax.tree_util.register_dataclass,
+    data_fields=["plant", "disturbance", "measurement_noise", "state_offset"],
+    meta_fields=[],
+)
 @dataclasses.dataclass(frozen=True)
 class Realisation:
     """One random draw of a scenario (a pytree; a batch has a leading run axis everywhere).
@@ -323,13 +371,16 @@ def _filter_design(cutoff: float, period: float) -> tuple[np.ndarray, ...]:
     return A, B, np.array(d), L, np.array(1.0 / math.sqrt(var_y))
 
 
-def _band_limited_noise(key: jax.Array, n_ctrl: int, period: float, cutoff: float,
-                        dtype: Any) -> jax.Array:
+def _band_limited_noise(
+    key: jax.Array, n_ctrl: int, period: float, cutoff: float, dtype: Any
+) -> jax.Array:
     """``(n_ctrl, 2)`` stationary unit-variance low-pass Gaussian noise, one column per wheel."""
     A, B, d, L, gain = (jnp.asarray(v, dtype) for v in _filter_design(cutoff, period))
-    k_init, k_white = jax.random.split(key)
-    x0 = jax.random.normal(k_init, (_N_WHEEL, 2), dtype) @ L.T  # stationary start, per wheel
-    white = jax.random.normal(k_white, (n_ctrl, _N_WHEEL), dtype)
+    # One draw (cheaper to compile under vmap than two): the first two rows give the
+    # stationary initial state of each wheel's filter, the rest is the white input.
+    z = jax.random.normal(key, (n_ctrl + 2, _N_WHEEL), dtype)
+    x0 = z[:2].T @ L.T  # (wheel, state), x0 = L z per wheel
+    white = z[2:]
 
     def step(x: jax.Array, u: jax.Array) -> tuple[jax.Array, jax.Array]:
         y = x[:, 0] + d * u
@@ -394,19 +445,41 @@ class Scenario:
         if not isinstance(self.param_spread, ParamSpread):
             put("param_spread", ParamSpread.from_mapping(self.param_spread))
         for field in ("disturbance_bias", "disturbance_std"):
-            put(field, _vector(getattr(self, field), f"Scenario.{field}", WHEELS, _WHEEL_UNITS,
-                               broadcast=True))
+            put(
+                field,
+                _vector(
+                    getattr(self, field), f"Scenario.{field}", WHEELS, _WHEEL_UNITS, broadcast=True
+                ),
+            )
         if self.disturbance_bound is not None:
-            put("disturbance_bound", _vector(self.disturbance_bound, "Scenario.disturbance_bound",
-                                             WHEELS, _WHEEL_UNITS, broadcast=True))
+            put(
+                "disturbance_bound",
+                _vector(
+                    self.disturbance_bound,
+                    "Scenario.disturbance_bound",
+                    WHEELS,
+                    _WHEEL_UNITS,
+                    broadcast=True,
+                ),
+            )
         cutoff = _real(self.disturbance_cutoff, "Scenario.disturbance_cutoff", "> 0 Hz")
         if cutoff <= 0.0:
-            raise ValueError(f"Scenario.disturbance_cutoff={self.disturbance_cutoff!r} is out "
-                             "of range; allowed: > 0 Hz")
+            raise ValueError(
+                f"Scenario.disturbance_cutoff={self.disturbance_cutoff!r} is out "
+                "of range; allowed: > 0 Hz"
+            )
         put("disturbance_cutoff", cutoff)
         for field in ("measurement_noise_std", "initial_offset_std"):
-            put(field, _vector(getattr(self, field), f"Scenario.{field}", STATE_CHANNELS,
-                               _STATE_UNITS, broadcast=False))
+            put(
+                field,
+                _vector(
+                    getattr(self, field),
+                    f"Scenario.{field}",
+                    STATE_CHANNELS,
+                    _STATE_UNITS,
+                    broadcast=False,
+                ),
+            )
 
     # ------------------------------------------------------------------ derived values
     @property
@@ -414,23 +487,28 @@ class Scenario:
         """The bound ``B`` (N m, per wheel) that ``sample`` applies: ``|D_i| <= B_i``."""
         if self.disturbance_bound is not None:
             return self.disturbance_bound
-        return tuple(b + DISTURBANCE_BOUND_SIGMAS * s
-                     for b, s in zip(self.disturbance_bias, self.disturbance_std))
+        return tuple(
+            b + DISTURBANCE_BOUND_SIGMAS * s
+            for b, s in zip(self.disturbance_bias, self.disturbance_std)
+        )
 
     @property
     def is_nominal(self) -> bool:
         """True when every realisation is the nominal plant with zero D, noise and offset."""
-        return (max(self.param_spread.as_dict().values()) == 0.0
-                and max(self.disturbance_bias + self.disturbance_std) == 0.0
-                and max(self.measurement_noise_std + self.initial_offset_std) == 0.0)
+        return (
+            max(self.param_spread.as_dict().values()) == 0.0
+            and max(self.disturbance_bias + self.disturbance_std) == 0.0
+            and max(self.measurement_noise_std + self.initial_offset_std) == 0.0
+        )
 
     def replace(self, **changes: Any) -> Scenario:
         """A copy with some fields changed (validated like the constructor)."""
         return dataclasses.replace(self, **changes)
 
     # ------------------------------------------------------------------------ sampling
-    def sample(self, key: jax.Array, nominal: RobotParams, n_ctrl: int,
-               control_period: float) -> Realisation:
+    def sample(
+        self, key: jax.Array, nominal: RobotParams, n_ctrl: int, control_period: float
+    ) -> Realisation:
         """Draw one realisation (pure JAX; ``n_ctrl`` and ``control_period`` are static).
 
         Args:
@@ -448,27 +526,53 @@ class Scenario:
                 above the Nyquist frequency ``1/(2 Tc)``.
         """
         n_ctrl, period = _check_horizon(n_ctrl, control_period)
+        self._check_cutoff(period)
+        # Compiled once per (scenario, n_ctrl, period): eager calls would otherwise re-trace
+        # the filter's scan every time. Inside an outer jit / vmap this simply inlines.
+        return _sample_jit(self, key, nominal, n_ctrl, period)
+
+    def _check_cutoff(self, period: float) -> None:
+        if max(self.disturbance_std) > 0.0 and self.disturbance_cutoff >= 0.5 / period:
+            raise ValueError(
+                f"Scenario {self.name!r}: disturbance_cutoff={self.disturbance_cutoff!r} Hz "
+                f"must be below the Nyquist frequency 1/(2·control_period) = {0.5 / period:g} Hz"
+            )
+
+    def _sample(
+        self, key: jax.Array, nominal: RobotParams, n_ctrl: int, period: float
+    ) -> Realisation:
         dtype = jnp.result_type(float)
         keys = dict(zip(_COMPONENTS, jax.random.split(key, len(_COMPONENTS))))
         return Realisation(
             plant=self._sample_plant(keys["params"], nominal, dtype),
-            disturbance=self._sample_disturbance(keys["disturbance_bias"],
-                                                 keys["disturbance_band"], n_ctrl, period,
-                                                 dtype),
-            measurement_noise=_gaussian(keys["measurement"], self.measurement_noise_std,
-                                        (n_ctrl,), dtype),
+            disturbance=self._sample_disturbance(
+                keys["disturbance_bias"], keys["disturbance_band"], n_ctrl, period, dtype
+            ),
+            measurement_noise=_gaussian(
+                keys["measurement"], self.measurement_noise_std, (n_ctrl,), dtype
+            ),
             state_offset=_gaussian(keys["offset"], self.initial_offset_std, (), dtype),
         )
 
-    def sample_ensemble(self, key: jax.Array, nominal: RobotParams, n_ctrl: int,
-                        control_period: float, n_runs: int) -> Realisation:
+    def sample_ensemble(
+        self, key: jax.Array, nominal: RobotParams, n_ctrl: int, control_period: float, n_runs: int
+    ) -> Realisation:
         """``n_runs`` realisations with a leading run axis; run ``i`` is
         ``self.sample(jax.random.split(key, n_runs)[i], nominal, n_ctrl, control_period)``."""
-        keys = jax.random.split(key, n_runs)
-        return jax.vmap(lambda k: self.sample(k, nominal, n_ctrl, control_period))(keys)
+        n_ctrl, period = _check_horizon(n_ctrl, control_period)
+        if isinstance(n_runs, bool) or not isinstance(n_runs, numbers.Integral) or n_runs < 1:
+            raise ValueError(f"n_runs={n_runs!r} must be a Python int >= 1")
+        self._check_cutoff(period)
+        return _sample_ensemble_jit(self, key, nominal, n_ctrl, period, int(n_runs))
 
     def _sample_plant(self, key: jax.Array, nominal: RobotParams, dtype: Any) -> RobotParams:
         names = RobotParams.field_names()
+        scalar = all(jnp.ndim(leaf) == 0 for leaf in jax.tree_util.tree_leaves(nominal))
+        if scalar:
+            # One draw for all fields (cheaper to compile than one per field). Its size does
+            # not depend on the spreads, so a field's draw does not depend on the others'
+            # spreads: ablations share random numbers.
+            u_all = jax.random.uniform(key, (len(names),), dtype, minval=-1.0, maxval=1.0)
 
         def draw(name: str, leaf: Any) -> jax.Array:
             value = jnp.asarray(leaf, dtype)
@@ -476,28 +580,30 @@ class Scenario:
             w = getattr(self.param_spread, name, 0.0)
             if w == 0.0:
                 return value
-            # fold_in by the field's index: a field's draw does not depend on the other
-            # fields' spreads, so ablations share random numbers.
-            u = jax.random.uniform(jax.random.fold_in(key, names.index(name)), value.shape,
-                                   dtype, minval=-1.0, maxval=1.0)
+            if scalar:
+                u = u_all[names.index(name)]
+            else:  # batched nominal: an independent draw per element, keyed by field index
+                u = jax.random.uniform(
+                    jax.random.fold_in(key, names.index(name)),
+                    value.shape,
+                    dtype,
+                    minval=-1.0,
+                    maxval=1.0,
+                )
             return value * (1.0 + w * u)
 
         return _map_params(nominal, draw)
 
-    def _sample_disturbance(self, k_bias: jax.Array, k_band: jax.Array, n_ctrl: int,
-                            period: float, dtype: Any) -> jax.Array:
+    def _sample_disturbance(
+        self, k_bias: jax.Array, k_band: jax.Array, n_ctrl: int, period: float, dtype: Any
+    ) -> jax.Array:
         out = jnp.zeros((n_ctrl, _N_WHEEL), dtype)
         if max(self.disturbance_bias) > 0.0:
             bias = jnp.asarray(self.disturbance_bias, dtype) * jax.random.uniform(
-                k_bias, (_N_WHEEL,), dtype, minval=-1.0, maxval=1.0)
+                k_bias, (_N_WHEEL,), dtype, minval=-1.0, maxval=1.0
+            )
             out = out + bias
         if max(self.disturbance_std) > 0.0:
-            nyquist = 0.5 / period
-            if self.disturbance_cutoff >= nyquist:
-                raise ValueError(
-                    f"Scenario {self.name!r}: disturbance_cutoff={self.disturbance_cutoff!r} Hz "
-                    f"must be below the Nyquist frequency 1/(2·control_period) = {nyquist:g} Hz"
-                )
             band = _band_limited_noise(k_band, n_ctrl, period, self.disturbance_cutoff, dtype)
             out = out + jnp.asarray(self.disturbance_std, dtype) * band
         if max(self.disturbance_bias + self.disturbance_std) == 0.0:
@@ -530,17 +636,40 @@ class Scenario:
         """
         prefix = f"{source}: " if source else ""
         if not isinstance(data, Mapping):
-            raise ValueError(f"{prefix}expected a table/object of scenario fields, got "
-                             f"{type(data).__name__}")
+            raise ValueError(
+                f"{prefix}expected a table/object of scenario fields, got {type(data).__name__}"
+            )
         allowed = scenario_keys()
         unknown = sorted(set(data) - set(allowed))
         if unknown:
-            raise ValueError(f"{prefix}unknown key(s) {', '.join(map(repr, unknown))}; "
-                             f"allowed: {', '.join(allowed)}")
+            raise ValueError(
+                f"{prefix}unknown key(s) {', '.join(map(repr, unknown))}; "
+                f"allowed: {', '.join(allowed)}"
+            )
         try:
             return cls(**data)
         except ValueError as err:
             raise ValueError(f"{prefix}{err}") from err
+
+
+@functools.partial(jax.jit, static_argnums=(0, 3, 4))
+def _sample_jit(
+    scenario: Scenario, key: jax.Array, nominal: RobotParams, n_ctrl: int, period: float
+) -> Realisation:
+    return scenario._sample(key, nominal, n_ctrl, period)
+
+
+@functools.partial(jax.jit, static_argnums=(0, 3, 4, 5))
+def _sample_ensemble_jit(
+    scenario: Scenario,
+    key: jax.Array,
+    nominal: RobotParams,
+    n_ctrl: int,
+    period: float,
+    n_runs: int,
+) -> Realisation:
+    keys = jax.random.split(key, n_runs)
+    return jax.vmap(lambda k: scenario._sample(k, nominal, n_ctrl, period))(keys)
 
 
 def scenario_keys() -> tuple[str, ...]:
@@ -554,15 +683,18 @@ def _check_horizon(n_ctrl: Any, control_period: Any) -> tuple[int, float]:
     try:
         period = float(control_period)
     except (TypeError, jax.errors.ConcretizationTypeError):
-        raise ValueError(f"control_period={control_period!r} must be a concrete number of "
-                         "seconds (static under jit)") from None
+        raise ValueError(
+            f"control_period={control_period!r} must be a concrete number of "
+            "seconds (static under jit)"
+        ) from None
     if not (math.isfinite(period) and period > 0.0):
         raise ValueError(f"control_period={control_period!r} must be finite and > 0 s")
     return int(n_ctrl), period
 
 
-def _gaussian(key: jax.Array, std: tuple[float, ...], lead: tuple[int, ...],
-              dtype: Any) -> jax.Array:
+def _gaussian(
+    key: jax.Array, std: tuple[float, ...], lead: tuple[int, ...], dtype: Any
+) -> jax.Array:
     shape = (*lead, len(std))
     if max(std) == 0.0:
         return jnp.zeros(shape, dtype)
@@ -623,8 +755,9 @@ def load_scenario(path: str | os.PathLike[str]) -> Scenario:
     p = Path(path)
     suffix = p.suffix.lower()
     if suffix not in _SUFFIXES:
-        raise ValueError(f"{p}: unknown scenario file extension {p.suffix!r}; "
-                         f"allowed: {', '.join(_SUFFIXES)}")
+        raise ValueError(
+            f"{p}: unknown scenario file extension {p.suffix!r}; allowed: {', '.join(_SUFFIXES)}"
+        )
     try:
         raw = p.read_bytes()
     except OSError as err:
@@ -651,15 +784,16 @@ def save_scenario(scenario: Scenario, path: str | os.PathLike[str]) -> Path:
     elif suffix == ".json":
         text = json.dumps(scenario.to_dict(), indent=2, ensure_ascii=False) + "\n"
     else:
-        raise ValueError(f"{p}: unknown scenario file extension {p.suffix!r}; "
-                         f"allowed: {', '.join(_SUFFIXES)}")
+        raise ValueError(
+            f"{p}: unknown scenario file extension {p.suffix!r}; allowed: {', '.join(_SUFFIXES)}"
+        )
     p.write_text(text, encoding="utf-8")
     return p
 
 
 # --------------------------------------------------------------------------- built-ins
 _PAPER_PARAM_SPREAD = ParamSpread(M=0.2, Iz=0.2, Iw=0.2, R=0.02, l=0.01, a=0.2, c_w=0.2)
-_PAPER_DISTURBANCE = {
+_PAPER_DISTURBANCE: dict[str, Any] = {
     "disturbance_bias": (0.01, 0.01),
     "disturbance_std": (0.01, 0.01),
     "disturbance_cutoff": 2.0,
@@ -667,54 +801,43 @@ _PAPER_DISTURBANCE = {
 }
 _PAPER_NOISE = (0.002, 0.002, 0.01, 0.01, 0.01)
 
-#: The paper's "modelling uncertainties and Gaussian white noises" (Figs. 10-14), which it
-#: does not quantify. Our magnitudes, each chosen as a realistic value for a 10 kg
-#: differential-drive robot (the defaults of ``MODEL.md``), not tuned for any controller:
-#:
-#: * ``param_spread`` M, Iz, Iw, a, c_w: ±20 % -- a payload of up to ±2 kg moves the mass,
-#:   the yaw inertia and the CoM (±2 cm of ``a``) together; the wheel+gearbox reflected
-#:   inertia and the viscous friction are rarely identified better than that.
-#: * ``param_spread`` R: ±2 % -- rubber tyre wear and compression under load (±1 mm).
-#: * ``param_spread`` l: ±1 % -- the contact patch of a tyre is ~4 mm wide on a 0.4 m track.
-#: * ``disturbance_bias`` ±0.01 N m per wheel -- a floor slope of ~0.25° or a rolling
-#:   resistance mismatch of ~0.002 (M g · 0.002 · R / 2 = 0.005 N m); about 5-10 % of the
-#:   0.02-0.18 N m per wheel that the nominal model needs along the reference (eq. 34).
-#: * ``disturbance_std`` 0.01 N m, cut-off 2 Hz -- floor irregularities and cable drag:
-#:   wavelengths of >= 0.35 m at the reference's top speed of 0.72 m/s.
-#: * ``disturbance_bound`` 0.04 N m -- the bias plus three standard deviations (|D| <= 0.04
-#:   N m, a fifth of the largest reference torque).
-#: * ``measurement_noise_std`` X, Y: 2 mm -- motion capture (< 1 mm) to UWB/odometry fusion
-#:   (~1 cm); 2 mm is a good indoor positioning system.
-#: * ``measurement_noise_std`` θ: 0.01 rad (0.57°) -- gyro + magnetometer / mocap heading.
-#: * ``measurement_noise_std`` Ẋ, Ẏ: 0.01 m/s -- differentiating 2 mm position noise over a
-#:   ~0.3 s smoothing window (√2 · 0.002 / 0.28 ≈ 0.01 m/s); ~1.4 % of the top speed.
-#: * ``initial_offset_std``: zero -- the paper mentions no initial error (see ``offset_only``).
+#: The ``paper`` scenario; its magnitudes and their justification are in the module docstring.
 PAPER = Scenario(
     name="paper",
     description="The paper's 'modelling uncertainties and Gaussian white noises' (Figs. "
-                "10-14), with magnitudes of our choosing: ±20 % on M, Iz, Iw, a, c_w; "
-                "±2 % R, ±1 % l; |D| <= 0.04 N m; noise 2 mm, 0.01 rad, 0.01 m/s.",
+    "10-14), with magnitudes of our choosing: ±20 % on M, Iz, Iw, a, c_w; "
+    "±2 % R, ±1 % l; |D| <= 0.04 N m; noise 2 mm, 0.01 rad, 0.01 m/s.",
     param_spread=_PAPER_PARAM_SPREAD,
     measurement_noise_std=_PAPER_NOISE,
     **_PAPER_DISTURBANCE,
 )
 
 _BUILTINS = (
-    Scenario(name="nominal", description="No departure: the nominal plant, zero D, "
-             "noise and offset."),
+    Scenario(
+        name="nominal", description="No departure: the nominal plant, zero D, noise and offset."
+    ),
     PAPER,
-    Scenario(name="params_only", description="Ablation: only the parameter spread of 'paper'.",
-             param_spread=_PAPER_PARAM_SPREAD),
-    Scenario(name="disturbance_only",
-             description="Ablation: only the torque disturbance of 'paper'.",
-             **_PAPER_DISTURBANCE),
-    Scenario(name="noise_only",
-             description="Ablation: only the measurement noise of 'paper'.",
-             measurement_noise_std=_PAPER_NOISE),
-    Scenario(name="offset_only",
-             description="Initial placement error only: 1 cm in X and Y, 0.01 rad in θ, "
-                         "starting at rest (a robot put down by hand).",
-             initial_offset_std=(0.01, 0.01, 0.01, 0.0, 0.0)),
+    Scenario(
+        name="params_only",
+        description="Ablation: only the parameter spread of 'paper'.",
+        param_spread=_PAPER_PARAM_SPREAD,
+    ),
+    Scenario(
+        name="disturbance_only",
+        description="Ablation: only the torque disturbance of 'paper'.",
+        **_PAPER_DISTURBANCE,
+    ),
+    Scenario(
+        name="noise_only",
+        description="Ablation: only the measurement noise of 'paper'.",
+        measurement_noise_std=_PAPER_NOISE,
+    ),
+    Scenario(
+        name="offset_only",
+        description="Initial placement error only: 1 cm in X and Y, 0.01 rad in θ, "
+        "starting at rest (a robot put down by hand).",
+        initial_offset_std=(0.01, 0.01, 0.01, 0.0, 0.0),
+    ),
 )
 
 #: Read-only registry of the built-in scenarios, by name.
@@ -742,5 +865,7 @@ def resolve_scenario(spec: str | os.PathLike[str] | Scenario) -> Scenario:
         p = Path(spec)
         if p.suffix.lower() in _SUFFIXES or p.exists():
             return load_scenario(p)
-    raise ValueError(f"{spec!r} is neither a built-in scenario ({', '.join(SCENARIOS)}) nor a "
-                     f"scenario file ({' or '.join(_SUFFIXES)})")
+    raise ValueError(
+        f"{spec!r} is neither a built-in scenario ({', '.join(SCENARIOS)}) nor a "
+        f"scenario file ({' or '.join(_SUFFIXES)})"
+    )
