@@ -9,6 +9,7 @@ from typing import Any
 
 from wmrjax.controllers.base import Controller, computed_torque, tracking_errors
 from wmrjax.controllers.feedback_linearization import FeedbackLinearization, FLGains
+from wmrjax.controllers.fsmc import FSMCGains, FuzzySlidingModeController
 from wmrjax.controllers.open_loop import OpenLoopTorque, TorqueGains
 from wmrjax.controllers.smc import SlidingModeController, SMCGains
 
@@ -16,6 +17,8 @@ __all__ = [
     "CONTROLLERS",
     "Controller",
     "FLGains",
+    "FSMCGains",
+    "FuzzySlidingModeController",
     "FeedbackLinearization",
     "OpenLoopTorque",
     "SMCGains",
@@ -29,6 +32,7 @@ __all__ = [
 CONTROLLERS: dict[str, Any] = {
     "fl": FeedbackLinearization,
     "smc": SlidingModeController,
+    "fsmc": FuzzySlidingModeController,
     "torque": OpenLoopTorque,
 }
 

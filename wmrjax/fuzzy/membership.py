@@ -28,13 +28,14 @@ import numpy as np
 
 from wmrjax.fuzzy.sets import FuzzySet, FuzzyVariable
 
-__all__ = ["input_memberships", "output_memberships", "output_memberships_np"]
+__all__ = ["input_memberships", "output_memberships", "output_memberships_np", "ramp_scale"]
 
 Array = Any
 
 
-def _set_grade(s: FuzzySet, x: Array, lo: float, hi: float, ops: Any) -> Array:
-    half = 0.5 * (hi - lo)
+def _set_grade(
+    s: FuzzySet, x: Array, lo: float, hi: float, ops: Any, scale: float
+) -> Array:
     ramps = []
     vertical = False
     # left ramp: irrelevant when the whole universe is right of the core start (b <= lo)
@@ -42,14 +43,14 @@ def _set_grade(s: FuzzySet, x: Array, lo: float, hi: float, ops: Any) -> Array:
         if s.b > s.a:
             ramps.append((x - s.a) * (1.0 / (s.b - s.a)))
         else:
-            ramps.append(ops.vertical_ramp(x, s.a, True, half))
+            ramps.append(ops.vertical_ramp(x, s.a, True, scale))
             vertical = True
     # right ramp: irrelevant when the whole universe is left of the core end (c >= hi)
     if s.c < hi:
         if s.d > s.c:
             ramps.append((s.d - x) * (1.0 / (s.d - s.c)))
         else:
-            ramps.append(ops.vertical_ramp(x, s.d, False, half))
+            ramps.append(ops.vertical_ramp(x, s.d, False, scale))
             vertical = True
     if not ramps:
         return jnp.ones_like(x)
@@ -77,8 +78,16 @@ def _set_grade(s: FuzzySet, x: Array, lo: float, hi: float, ops: Any) -> Array:
 
 def input_memberships(var: FuzzyVariable, x: Array, ops: Any) -> list[Array]:
     """Grades of every set of ``var`` at the saturated inputs ``x`` (see module doc)."""
-    xs = ops.saturate(x, var.lo, var.hi)
-    return [_set_grade(s, xs, var.lo, var.hi, ops) for s in var.sets]
+    scale = ramp_scale(var)
+    xs = ops.saturate(x, var.lo, var.hi, scale)
+    return [_set_grade(s, xs, var.lo, var.hi, ops, scale) for s in var.sets]
+
+
+def ramp_scale(var: FuzzyVariable) -> float:
+    """Shortest non-vertical ramp of the variable's sets (the smooth variant's length
+    unit: smoothing the input by ``tau`` times this moves grades by about ``tau``)."""
+    lengths = [e for s in var.sets for e in (s.b - s.a, s.d - s.c) if e > 0]
+    return min(lengths) if lengths else 0.5 * (var.hi - var.lo)
 
 
 def output_memberships_np(var: FuzzyVariable, u: np.ndarray) -> np.ndarray:

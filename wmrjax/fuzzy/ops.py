@@ -7,24 +7,34 @@ all the code (memberships, rule firing, the closed-form centroid):
 ``EXACT``
     ``jnp.minimum`` / ``jnp.maximum`` / ``jnp.clip``.
 ``SmoothOps(tau)``
-    C-infinity replacements with temperature ``tau > 0`` (a traced scalar is fine):
+    C^1 replacements with temperature ``tau > 0`` (a traced scalar is fine), each equal
+    to the exact primitive outside a band of width ``tau`` around its kink:
 
-    * ``max(a, b) = (a + b + sqrt((a - b)^2 + tau^2)) / 2`` ("hyperbolic" smoothing;
-      ``min`` with the minus sign). Error at most ``tau / 2`` (at ``a == b``), slopes in
-      ``[0, 1]``. Costs one ``sqrt``, no ``exp``/``log`` -- it runs inside long rollouts.
-    * ``min_nn(a, b) = a * b / max(a, b)`` for non-negative grades: zero-preserving
-      (``min_nn(0, x) == 0``), so a rule whose premise has grade 0 fires exactly 0 and
-      inactive output sets stay (almost) empty instead of being lifted to ``O(tau)``; the
-      error is still at most ``tau / 2``. ``max_nn(a, b) = a + b - min_nn(a, b)``
-      (the identity ``max = a + b - min``), also zero-preserving.
-    * ``saturate(x, lo, hi)`` (the input clipping) uses the numerically stable form
-      ``max(a, b) + tau'^2 / (2 (sqrt(d^2 + tau'^2) + |d|))`` with ``d = a - b`` and
-      ``tau' = tau * (hi - lo) / 2``, which stays exact and has finite (zero) gradients
-      for inputs as large as ``1e30`` in float32 (``d^2`` overflows to ``inf``, the
-      correction term goes to 0 and no ``inf - inf`` appears).
+    * ``min(a, b) = min(a, b) - (tau - |a - b|)_+^2 / (4 tau)`` (``max`` with ``+``):
+      piecewise quadratic, error at most ``tau / 4`` (at ``a == b``), slopes in
+      ``[0, 1]``; ``relu(x) = max(x, 0)``.
+    * ``min_nn(a, b) = min(a, b) + (tau - (a + b))_+^2 / (4 tau)`` for grades
+      ``a, b >= 0``: *zero-preserving* (``min_nn(0, x) == 0``: then ``a + b = |a - b|``
+      and the two corrections cancel), non-negative, still within ``tau / 4`` and C^1.
+      ``max_nn(a, b) = a + b - min_nn(a, b)`` (the identity ``max = a + b - min``), also
+      zero-preserving. So a rule whose premise has grade 0 fires exactly 0 and an output
+      set no rule reaches stays exactly empty -- no O(tau) bias from the ~45 inactive
+      rules of the paper's table (a sqrt-based smooth min without this loses a factor
+      ~10 in accuracy).
+    * ``saturate(x, lo, hi)`` (input clipping) is the smooth max/min with the band
+      ``tau * l`` (``l`` the shortest ramp of the variable's sets, so the grade error it
+      causes is about ``tau`` too). It never squares ``x``: exact, with zero gradient,
+      for inputs as large as ``1e30`` in float32.
 
-The temperature is in units of membership grade (and of half the universe width for the
-saturation), so one value suits any universe.
+    Why piecewise quadratics and not ``sqrt``/``exp`` smoothing (C-infinity): XLA does
+    not duplicate "expensive" ops (sqrt, rsqrt, divide, exp, log) that have several
+    users, and the reverse pass of a sqrt-smoothed engine has hundreds of such nodes; it
+    was compiled into ~1150 kernels and took 24 ms per gradient of a 1024-point batch
+    (270x the forward pass) and 20-40 s to compile. With only add/mul/compare/select the
+    forward and backward passes fuse into a few loops.
+
+The temperature is in units of membership grade (and of the shortest ramp length for the
+saturation and for vertical edges), so one value suits any universe.
 """
 
 from __future__ import annotations
@@ -60,11 +70,11 @@ class ExactOps:
         return jnp.maximum(x, 0.0)
 
     @staticmethod
-    def saturate(x: Array, lo: float, hi: float) -> Array:
+    def saturate(x: Array, lo: float, hi: float, scale: float) -> Array:
         return jnp.clip(x, lo, hi)
 
     @staticmethod
-    def vertical_ramp(x: Array, at: float, rising: bool, half_width: float) -> Array:
+    def vertical_ramp(x: Array, at: float, rising: bool, scale: float) -> Array:
         """Grade of a vertical edge at ``at``: a closed step (1 at the edge itself)."""
         one, zero = jnp.ones_like(x), jnp.zeros_like(x)
         return jnp.where(x >= at, one, zero) if rising else jnp.where(x <= at, one, zero)
@@ -74,7 +84,7 @@ EXACT = ExactOps()
 
 
 def smallest_temperature(dtype: Any) -> float:
-    """Lower clamp for ``tau``: ``tau**2`` must stay a normal number (no FTZ to 0)."""
+    """Lower clamp for ``tau``: ``0.25 / tau`` and ``tau**2`` stay finite and normal."""
     return float(np.sqrt(np.finfo(dtype).tiny)) * 16.0
 
 
@@ -85,47 +95,52 @@ class SmoothOps:
 
     def __init__(self, tau: Array, dtype: Any) -> None:
         tau = jnp.asarray(tau, dtype)
-        # a tau of 0 (or below) would put sqrt at 0 and give NaN gradients; clamp it to
-        # the smallest value whose square is still a normal float
+        # tau <= 0 would divide by 0 in 1/(4 tau); clamp it to a tiny positive value
         self.tau = jnp.maximum(tau, smallest_temperature(dtype))
-        self.tau2 = self.tau * self.tau
+        self.inv4 = 0.25 / self.tau  # scalar: the array ops stay division-free
 
-    def _hyp(self, d: Array) -> Array:
-        return jnp.sqrt(d * d + self.tau2)
+    def _corner(self, t: Array, c: Array, inv4: Array) -> Array:
+        # (t - c)_+^2 / (4 t): the quadratic that rounds a corner over a band of width t
+        g = jnp.maximum(t - c, 0.0)
+        return g * g * inv4
+
+    def _minmax(self, a: Array, b: Array, upper: bool, t: Array, inv4: Array) -> Array:
+        # min(a, b) - (t - |a - b|)_+^2 / (4 t) (max: + ...). The selected operand and
+        # |a - b| come from the *same* branch (a >= b), so autodiff sees the kink of the
+        # min and of |a - b| cancel exactly (derivative 1/2 each at a tie); jnp.minimum
+        # and jnp.abs use unrelated tie conventions and would not.
+        d = a - b
+        pos = d >= 0
+        ad = jnp.where(pos, d, -d)
+        corr = self._corner(t, ad, inv4)
+        return jnp.where(pos, a, b) + corr if upper else jnp.where(pos, b, a) - corr
 
     def min(self, a: Array, b: Array) -> Array:
-        return 0.5 * (a + b - self._hyp(a - b))
+        return self._minmax(a, b, False, self.tau, self.inv4)
 
     def max(self, a: Array, b: Array) -> Array:
-        return 0.5 * (a + b + self._hyp(a - b))
+        return self._minmax(a, b, True, self.tau, self.inv4)
 
     def relu(self, x: Array) -> Array:
-        return 0.5 * (x + self._hyp(x))
+        return self.max(x, jnp.zeros_like(x))
 
     def min_nn(self, a: Array, b: Array) -> Array:
-        # a, b >= 0: a b / max_tau(a, b); max_tau >= tau / 2 > 0, so no division by 0
-        return a * b / self.max(a, b)
+        # a, b >= 0: the smooth min plus (t - (a + b))_+^2 / (4 t). When a = 0 (or
+        # b = 0), a + b = |a - b| and the two corrections cancel: exactly 0.
+        return self.min(a, b) + self._corner(self.tau, a + b, self.inv4)
 
     def max_nn(self, a: Array, b: Array) -> Array:
         return a + b - self.min_nn(a, b)
 
-    def _stable_max(self, a: Array, b: Array, t2: Array) -> Array:
-        d = a - b
-        ad = jnp.abs(d)
-        return jnp.maximum(a, b) + t2 / (2.0 * (jnp.sqrt(d * d + t2) + ad))
+    def saturate(self, x: Array, lo: float, hi: float, scale: float) -> Array:
+        t = self.tau * scale
+        inv4 = 0.25 / t
+        lo_a = jnp.full_like(x, lo)
+        hi_a = jnp.full_like(x, hi)
+        return self._minmax(self._minmax(x, lo_a, True, t, inv4), hi_a, False, t, inv4)
 
-    def _stable_min(self, a: Array, b: Array, t2: Array) -> Array:
-        d = a - b
-        ad = jnp.abs(d)
-        return jnp.minimum(a, b) - t2 / (2.0 * (jnp.sqrt(d * d + t2) + ad))
-
-    def saturate(self, x: Array, lo: float, hi: float) -> Array:
-        t = self.tau * (0.5 * (hi - lo))
-        t2 = t * t
-        return self._stable_min(self._stable_max(x, lo, t2), hi, t2)
-
-    def vertical_ramp(self, x: Array, at: float, rising: bool, half_width: float) -> Array:
-        """A vertical edge becomes a ramp of width ``tau * half_width`` ending at ``at``
+    def vertical_ramp(self, x: Array, at: float, rising: bool, scale: float) -> Array:
+        """A vertical edge becomes a ramp of width ``tau * scale`` ending at ``at``
         (grade 1 at the edge, as in the exact closed step); clipping happens later."""
-        eps = self.tau * half_width
-        return (x - at) / eps + 1.0 if rising else (at - x) / eps + 1.0
+        inv = 1.0 / (self.tau * scale)  # scalar; keeps the array ops division-free
+        return (x - at) * inv + 1.0 if rising else (at - x) * inv + 1.0

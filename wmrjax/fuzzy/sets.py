@@ -211,11 +211,14 @@ def uniform_triangles(
     lo_f, hi_f = _as_float(lo, "lo"), _as_float(hi, "hi")
     if not lo_f < hi_f:
         raise ValueError(f"uniform_triangles needs lo < hi, got [{lo_f}, {hi_f}]")
-    peaks = np.linspace(lo_f, hi_f, n)
+    # (lo (n-1-i) + hi i) / (n-1): mirror-symmetric rounding on a symmetric universe
+    peaks = [(lo_f * (n - 1 - i) + hi_f * i) / (n - 1) for i in range(n)]
     w = (hi_f - lo_f) / (n - 1)
+    # feet are the neighbours' peaks exactly (not p -+ w, which rounds differently), so
+    # the partition is exactly Ruspini and sets i, i+2 touch but do not overlap
+    feet = [peaks[0] - w, *peaks, peaks[-1] + w]
     sets = tuple(
-        triangle(str(lab), float(p - w), float(p), float(p + w))
-        for lab, p in zip(labels, peaks)
+        triangle(str(lab), feet[i], feet[i + 1], feet[i + 2]) for i, lab in enumerate(labels)
     )
     return FuzzyVariable(name, lo_f, hi_f, sets)
 

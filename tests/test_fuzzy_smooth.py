@@ -1,0 +1,149 @@
+"""The smooth variant: convergence to the exact surface, documented bounds, gradients."""
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+from wmrjax.fuzzy import (  # noqa: E402
+    DEFAULT_TEMPERATURE,
+    DOCUMENTED_DEVIATION,
+    FuzzyVariable,
+    MamdaniEngine,
+    paper_engine,
+    trapezoid,
+    triangle,
+)
+
+PAPER = paper_engine()
+BREAKS = [-1.0, -5 / 6, -2 / 3, -0.5, -1 / 3, -1 / 6, 0.0, 1 / 6, 1 / 3, 0.5, 2 / 3, 5 / 6, 1.0]
+GRID = np.union1d(np.linspace(-1.2, 1.2, 241), BREAKS)
+S, D = (jnp.asarray(a) for a in np.meshgrid(GRID, GRID, indexing="ij"))
+
+
+def _smooth_fn(engine):
+    return jax.jit(lambda s, d, t: engine.smooth(s, d, temperature=t))
+
+
+def max_dev(engine, taus, s=S, d=D):
+    exact = engine(s, d)
+    f = _smooth_fn(engine)
+    return [float(jnp.max(jnp.abs(f(s, d, t) - exact))) for t in taus]
+
+
+def test_documented_deviation_bounds():
+    assert DEFAULT_TEMPERATURE in DOCUMENTED_DEVIATION
+    taus = sorted(DOCUMENTED_DEVIATION)
+    for tau, dev in zip(taus, max_dev(PAPER, taus)):
+        assert dev <= DOCUMENTED_DEVIATION[tau], (tau, dev)
+
+
+def test_default_temperature_is_used():
+    a = PAPER.smooth(S[::10, ::10], D[::10, ::10])
+    b = PAPER.smooth(S[::10, ::10], D[::10, ::10], temperature=DEFAULT_TEMPERATURE)
+    np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+@pytest.mark.parametrize(
+    "kw",
+    [{}, {"implication": "prod"}, {"aggregation": "sum"}, {"and_op": "prod"},
+     {"defuzzification": "weighted_average"}],
+)
+def test_converges_to_exact(kw):
+    taus = [0.1, 0.03, 0.01, 0.003, 1e-3, 1e-4]
+    devs = max_dev(paper_engine(**kw), taus, S[::3, ::3], D[::3, ::3])
+    assert all(b < a for a, b in zip(devs[:-1], devs[1:])), devs
+    assert devs[-1] < 5e-4, devs
+
+
+def test_float32_smooth_matches_float64():
+    f = _smooth_fn(PAPER)
+    a = f(S.astype(jnp.float32), D.astype(jnp.float32), jnp.float32(0.05))
+    assert a.dtype == jnp.float32
+    assert float(jnp.max(jnp.abs(a - f(S, D, 0.05)))) < 1e-5
+
+
+def _grads(engine, s, d, tau):
+    g = jax.grad(lambda a, b, t: engine.smooth(a, b, temperature=t), argnums=(0, 1, 2))
+    return jax.jit(jax.vmap(g, in_axes=(0, 0, None)))(s, d, tau)
+
+
+@pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64])
+def test_gradients_finite_everywhere(dtype):
+    pts = np.array(BREAKS + [-1e6, 1e6, -1e30, 1e30, -1.2, 1.2, 0.25])
+    s, d = (jnp.asarray(a.ravel(), dtype) for a in np.meshgrid(pts, pts))
+    for tau in [0.5, 0.05, 1e-3, 1e-6]:
+        for g in _grads(PAPER, s, d, jnp.asarray(tau, dtype)):
+            assert g.dtype == dtype
+            assert bool(jnp.all(jnp.isfinite(g))), tau
+    # the exact engine's (piecewise) gradient is finite too
+    ge = jax.vmap(jax.grad(PAPER.__call__, argnums=(0, 1)))(s, d)
+    assert all(bool(jnp.all(jnp.isfinite(g))) for g in ge)
+
+
+def test_gradient_matches_central_differences():
+    rng = np.random.default_rng(3)
+    pts = np.concatenate([rng.uniform(-1.3, 1.3, (40, 2)),
+                          np.array([[b, c] for b in BREAKS[::3] for c in BREAKS[1::3]])])
+    s, d = jnp.asarray(pts[:, 0]), jnp.asarray(pts[:, 1])
+    for tau in [0.1, 0.02]:
+        gs, gd, gt = _grads(PAPER, s, d, tau)
+        f = _smooth_fn(PAPER)
+        h = 1e-6
+        fs = (f(s + h, d, tau) - f(s - h, d, tau)) / (2 * h)
+        fd = (f(s, d + h, tau) - f(s, d - h, tau)) / (2 * h)
+        ft = (f(s, d, tau + h) - f(s, d, tau - h)) / (2 * h)
+        for a, b in [(gs, fs), (gd, fd), (gt, ft)]:
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)
+
+
+def test_traced_temperature_does_not_recompile():
+    traces = []
+
+    @jax.jit
+    def f(s, d, t):
+        traces.append(1)  # runs only while tracing
+        return PAPER.smooth(s, d, temperature=t)
+
+    for t in [0.2, 0.05, 0.01, 1e-3]:
+        f(S[:5, 0], D[:5, 0], jnp.float64(t)).block_until_ready()
+    assert len(traces) == 1
+    # and it is differentiable in the temperature under jit
+    g = jax.jit(jax.grad(lambda t: jnp.sum(PAPER.smooth(S[::20, 0], D[::20, 0], temperature=t))))
+    assert np.isfinite(float(g(0.05)))
+
+
+def test_smooth_shapes_broadcast():
+    out = PAPER.smooth(jnp.zeros((3, 1)), jnp.zeros((4,)))
+    assert out.shape == (3, 4)
+    assert PAPER.smooth(0.1, 0.2).shape == ()
+
+
+def test_quadrature_fallback_converges():
+    """Three overlapping output sets: no closed form, composite Gauss quadrature."""
+    x = FuzzyVariable("x", -1.0, 1.0, (
+        trapezoid("n", -2.0, -1.0, -0.5, 0.0), triangle("z", -0.5, 0.0, 0.5),
+        trapezoid("p", 0.0, 0.5, 1.0, 2.0)))
+    y = FuzzyVariable("y", 0.0, 1.0, (
+        trapezoid("y0", -0.2, 0.0, 0.1, 0.5), triangle("y1", 0.1, 0.4, 0.8),
+        triangle("y2", 0.3, 0.6, 0.9), trapezoid("y3", 0.5, 0.8, 1.0, 1.2)))
+    rules = [[0, 1, 2], [1, 2, 3], [2, 3, 3]]
+    for impl in ["min", "prod"]:
+        e = MamdaniEngine((x, x), y, rules, implication=impl)
+        assert not e.structured
+        g = np.linspace(-1.1, 1.1, 23)
+        a, b = (jnp.asarray(v) for v in np.meshgrid(g, g))
+        devs = max_dev(e, [0.1, 0.01, 1e-3, 1e-5], a, b)
+        assert all(q < p for p, q in zip(devs[:-1], devs[1:])), devs
+        assert devs[-1] < 1e-4, devs
+        gr = jax.vmap(jax.grad(lambda p, q: e.smooth(p, q, temperature=0.01)))(
+            a.ravel(), b.ravel())
+        assert bool(jnp.all(jnp.isfinite(gr)))
+
+
+def test_smooth_rejects_unsupported_defuzzification():
+    with pytest.raises(ValueError, match="smooth variant supports"):
+        paper_engine(defuzzification="bisector").smooth(0.0, 0.0)

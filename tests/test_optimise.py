@@ -1,0 +1,160 @@
+"""The tuner: gradients vs finite differences, determinism, kill-and-resume, divergence."""
+
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+from tuning.optimise import Tuner, build_parser, make_config
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _config(*argv):
+    return make_config(build_parser().parse_args(list(argv)))
+
+
+@pytest.mark.parametrize("ctrl,mode", [("smc", "reverse"), ("fsmc", "forward"),
+                                       ("fl", "reverse")])
+def test_training_gradient_matches_finite_differences(ctrl, mode):
+    c = _config("--ctrl", ctrl, "--horizon", "0.5", "--batch", "2", "--heldout", "2",
+                "--grad-mode", mode, "--control-period", "0.002", "--x64")
+    tuner = Tuner(c)
+    norms = {"track": 1e-3, "heading": 1e-2, "chatter": 10.0, "effort": 0.5}
+    keys = tuner.batch_keys(3)
+    temp = tuner.temperature(0)
+    (loss, _), grad = tuner.value_and_grad(tuner.z0, keys, temp, norms)
+
+    def f(z):
+        return float(tuner.value_and_grad(z, keys, temp, norms)[0][0])
+
+    assert np.isfinite(float(loss))
+    for name, g in grad.items():
+        for j in range(2):
+            h = 1e-5
+            zp = {k: np.array(v, dtype=float) for k, v in tuner.z0.items()}
+            zm = {k: np.array(v, dtype=float) for k, v in tuner.z0.items()}
+            zp[name][j] += h
+            zm[name][j] -= h
+            fd = (f(zp) - f(zm)) / (2 * h)
+            assert float(g[j]) == pytest.approx(fd, rel=1e-4, abs=1e-9), (name, j)
+
+
+def _run(out, *extra, timeout=600):
+    cmd = [sys.executable, "-m", "tuning.optimise", "--ctrl", "fl", "--horizon", "0.5",
+           "--batch", "2", "--iters", "8", "--heldout", "2", "--eval-every", "4",
+           "--checkpoint-every", "2", "--no-plots", "--out", str(out), *extra]
+    env = {**os.environ, "WMRJAX_NO_PROGRESS": "1"}
+    return subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True,
+                          timeout=timeout)
+
+
+def _gains(out):
+    return json.loads((Path(out) / "gains.json").read_text())["controllers"]["fl"]["gains"]
+
+
+@pytest.mark.slow
+def test_kill_and_resume_reaches_the_same_gains(tmp_path):
+    ref = tmp_path / "uninterrupted"
+    r = _run(ref)
+    assert r.returncode == 0, r.stderr
+    expected = _gains(ref)
+    hist = (ref / "history.csv").read_text()
+    out = tmp_path / "killed"
+    rng = random.Random(0)
+    env = {**os.environ, "WMRJAX_NO_PROGRESS": "1"}
+    base = [sys.executable, "-m", "tuning.optimise", "--ctrl", "fl", "--horizon", "0.5",
+            "--batch", "2", "--iters", "8", "--heldout", "2", "--eval-every", "4",
+            "--checkpoint-every", "2", "--no-plots", "--out", str(out)]
+    kills = 0
+    for attempt in range(12):
+        resume = ["--resume"] if (out / "checkpoint.pkl").exists() else ["--overwrite"]
+        p = subprocess.Popen(base + resume, cwd=ROOT, env=env, stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True)
+        if attempt < 3:
+            time.sleep(rng.uniform(2.0, 8.0))
+            if p.poll() is None:
+                p.send_signal(signal.SIGKILL)
+                kills += 1
+            p.wait()
+            continue
+        _, err = p.communicate(timeout=600)
+        assert p.returncode == 0, err
+        break
+    assert kills >= 1
+    assert _gains(out) == expected
+    assert (out / "history.csv").read_text().splitlines()[0] == hist.splitlines()[0]
+
+
+def test_same_seed_same_gains_and_existing_out_refused(tmp_path):
+    a, b = tmp_path / "a", tmp_path / "b"
+    assert _run(a).returncode == 0
+    assert _run(b).returncode == 0
+    assert _gains(a) == _gains(b)
+    r = _run(a)
+    assert r.returncode == 2 and "--overwrite" in r.stderr and r.stderr.count("\n") == 1
+
+
+def test_corrupted_checkpoint_is_reported(tmp_path):
+    out = tmp_path / "run"
+    assert _run(out).returncode == 0
+    good = (out / "gains.json").read_bytes()
+    ck = out / "checkpoint.pkl"
+    ck.write_bytes(ck.read_bytes()[:-100])
+    r = _run(out, "--resume")
+    assert r.returncode == 2 and "truncated or corrupted" in r.stderr
+    assert (out / "gains.json").read_bytes() == good
+
+
+def test_diverging_runs_are_penalised_and_gains_stay_finite(tmp_path):
+    """Initial FL gains so high that the sampled loop diverges on a wrong-mass plant in
+    part of the batch: the tuner still writes finite gains."""
+    init = tmp_path / "init.json"
+    init.write_text(json.dumps({"format": "wmrjax-gains/1", "controllers": {"fl": {
+        "gains": {"kp": [2000.0, 2000.0], "kd": [150.0, 150.0]}}}}))
+    out = tmp_path / "div"
+    r = _run(out, "--init", str(init), "--control-period", "0.01", "--dt", "0.001")
+    assert r.returncode == 0, r.stderr
+    g = _gains(out)
+    assert all(np.isfinite(v).all() for v in g.values())
+    hist = (out / "history.csv").read_text()
+    assert "diverged" in hist.splitlines()[0]
+
+
+@pytest.mark.parametrize("argv,match", [
+    (["--ctrl", "pid"], "--ctrl='pid'"),
+    (["--ctrl", "fl", "--iters", "0"], "--iters=0"),
+    (["--ctrl", "fl", "--batch", "-2"], "--batch=-2"),
+    (["--ctrl", "fl", "--method", "bfgs"], "--method='bfgs'"),
+    (["--ctrl", "fl", "--grad-mode", "sideways"], "--grad-mode='sideways'"),
+    (["--ctrl", "fl", "--objective", "max"], "--objective='max'"),
+    (["--ctrl", "fl", "--alpha", "1.5"], "--alpha=1.5"),
+    (["--ctrl", "fl", "--lr", "-1"], "--lr=-1"),
+    (["--ctrl", "fl", "--horizon", "0"], "--horizon=0"),
+    (["--ctrl", "fl", "--dt", "0.003", "--control-period", "0.004"], "whole multiple"),
+    (["--ctrl", "fl", "--w-track", "-1"], "cost weight track"),
+    (["--ctrl", "fl", "--scenario", "mars"], "mars"),
+    (["--ctrl", "fl", "--reference", "square"], "--reference='square'"),
+    (["--ctrl", "smc", "--switch", "bang"], "--switch='bang'"),
+])
+def test_bad_options(argv, match):
+    from wmrjax.cli import CliError
+
+    with pytest.raises((CliError, ValueError), match=match.replace("(", r"\(")):
+        _config(*argv)
+
+
+def test_bad_option_via_cli_is_one_line_exit_2(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "tuning.optimise", "--ctrl", "fl", "--iters", "0",
+                        "--out", str(tmp_path / "x")], cwd=ROOT, capture_output=True, text=True)
+    assert r.returncode == 2
+    assert r.stderr.count("\n") == 1 and "--iters=0" in r.stderr
+    assert not (tmp_path / "x").exists()
