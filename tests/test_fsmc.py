@@ -68,9 +68,9 @@ def test_default_gains_track_and_fsmc_chatters_less_than_sign_smc():
 
 def test_engine_choice_is_static_and_validated():
     assert FuzzySlidingModeController().smooth().engine == "smooth"
-    with pytest.raises(ValueError, match="allowed: exact, smooth"):
+    with pytest.raises(ValueError, match=r"allowed: exact, smooth"):
         FuzzySlidingModeController(engine="fast")
-    with pytest.raises(ValueError, match="FSMCGains.kf"):
+    with pytest.raises(ValueError, match=r"FSMCGains\.kf"):
         FSMCGains(kf=-1.0)
 
 
@@ -93,7 +93,7 @@ def _check_fd(controller, gains, names, rel, h_rel=1e-5):
         for j in range(base.size):
             h = h_rel * max(1.0, abs(base.flat[j]))
 
-            def at(d, name=name, j=j):
+            def at(d, name=name, j=j, base=base):
                 v = base.copy()
                 v.flat[j] += d
                 return float(_cost(controller, dataclasses.replace(gains, **{name: v})))

@@ -1,31 +1,45 @@
-"""Benchmarks: ``python -m tuning.benchmark [--quick] [--json FILE]``.
+"""Benchmarks: ``python -m tuning.benchmark [--quick] [--json FILE] [--only a,b,...]``.
 
-Float32 (JAX's default). Every figure is measured in this one process, so ratios between
-them are meaningful even on a shared, noisy machine; absolute numbers are not.
+Float32 (JAX's default). Every figure is measured in this one process and printed next
+to its peer measured in the same run, as a ratio: on a shared, noisy machine ratios mean
+something, absolute numbers less. Sections:
 
-Rollout throughput is in rollout-steps per second: (runs x control samples) / wall time,
-for a 40 s run at 1 kHz (dt = control period = 1 ms, one RK4 step per sample), after a
-warm-up call (compile time is reported apart).
+(a) ``fuzzy``: Mamdani engine evaluations/s on a batch of 10^6 points, exact and smooth,
+    against pyfuzzylite's batch mode and scikit-fuzzy's control API (if installed).
+(b) ``rollout``: rollout-steps/s (runs x control samples / wall time) of FL, SMC and FSMC,
+    40 s at 1 kHz, single and batched; peers: a NumPy closed loop vectorised over the
+    batch and a numba scalar SMC loop (if installed), both in :mod:`tuning.bench_peers`.
+(c) ``gradient``: time of one tuning gradient step over a batch divided by one forward
+    evaluation of the same batch, reverse (checkpointed) and forward mode.
+(d) ``memory``: compiled peak temporary memory of the gradient against the horizon
+    (10, 20, 40, 80 s), from XLA's memory analysis of the compiled program.
+(e) ``compile``: compile time of the first rollout and the first gradient, and a check
+    that new gains or seeds do not recompile.
+(f) ``cache``: the persistent compilation cache: a second process's first FSMC rollout.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
+import subprocess
 import sys
+import tempfile
 import time
 from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 import wmrjax as W
 from wmrjax.controllers import get_controller
 
+T_FINAL = 40.0
 
-def _timed(fn: Any, repeat: int) -> float:
+
+def _best(fn: Any, repeat: int) -> float:
     best = float("inf")
     for _ in range(repeat):
         t0 = time.perf_counter()
@@ -34,66 +48,245 @@ def _timed(fn: Any, repeat: int) -> float:
     return best
 
 
-def rollout_throughput(ctrl: str, batch: int | None, t_final: float, repeat: int,
-                       **options: Any) -> dict[str, Any]:
-    """Steps/s of ``ctrl`` on the paper reference; ``batch=None`` is a single rollout."""
+def _row(name: str, value: float, unit: str, peer: str = "", peer_value: float | None = None,
+         note: str = "") -> dict[str, Any]:
+    ratio = value / peer_value if peer_value else None
+    r = {"name": name, "value": value, "unit": unit, "peer": peer, "peer_value": peer_value,
+         "ratio": ratio, "note": note}
+    text = f"  {name:<44} {value:>11.4g} {unit:<12}"
+    if peer_value:
+        text += f" vs {peer} {peer_value:.4g} -> x{ratio:.3g}"
+    if note:
+        text += f"  ({note})"
+    print(text, flush=True)
+    return r
+
+
+# (a) -----------------------------------------------------------------------------------
+def bench_fuzzy(quick: bool) -> list[dict[str, Any]]:
+    from tuning.bench_peers import pyfuzzylite_paper_engine, skfuzzy_paper_engine
+    from wmrjax.fuzzy import paper_engine
+
+    eng = paper_engine()
+    n = 100_000 if quick else 1_000_000
+    xs = jax.random.uniform(jax.random.PRNGKey(0), (2, n), minval=-1.2, maxval=1.2)
+    rows = []
+    peer_name, peer_rate = "", None
+    pyfl = pyfuzzylite_paper_engine()
+    if pyfl is not None:
+        pts = np.asarray(xs[:, :2000], dtype=float)
+        pyfl(pts[0, :10], pts[1, :10])
+        t = _best(lambda: pyfl(pts[0], pts[1]), 1)
+        peer_name, peer_rate = "pyfuzzylite batch", pts.shape[1] / t
+        rows.append(_row("fuzzy pyfuzzylite (batch of 2000)", peer_rate, "evals/s"))
+    sk = skfuzzy_paper_engine()
+    if sk is not None:
+        pts = np.asarray(xs[:, :50], dtype=float)
+        t = _best(lambda: [sk(a, b) for a, b in pts.T], 1)
+        rows.append(_row("fuzzy scikit-fuzzy control API (50 points)", 50 / t, "evals/s"))
+        if peer_rate is None:
+            peer_name, peer_rate = "scikit-fuzzy", 50 / t
+    for label, fn in (("exact", jax.jit(lambda a, b: eng(a, b))),
+                      ("smooth", jax.jit(lambda a, b: eng.smooth(a, b, temperature=0.05)))):
+        jax.block_until_ready(fn(xs[0], xs[1]))
+        t = _best(lambda fn=fn: fn(xs[0], xs[1]), 5)
+        rows.append(_row(f"fuzzy {label} (batch {n})", n / t, "evals/s", peer_name, peer_rate))
+    return rows
+
+
+# (b) -----------------------------------------------------------------------------------
+def _rollout_fn(ctrl: str, batch: int | None, t_final: float, **options: Any) -> Any:
     controller = get_controller(ctrl, **options)
-    gains = controller.default_gains()
     params = W.RobotParams()
     ref = W.paper_reference(params)
     offsets = jnp.linspace(-0.05, 0.05, batch or 1)
 
     def one(dx: Any, g: Any) -> Any:
-        s0 = jnp.array([0.1, 0.0, 0.0, 0.0, 0.0]) + jnp.array([1.0, 0, 0, 0, 0]) * dx
+        s0 = jnp.array([0.1, 0.0, 0.0, 0.0, 0.0]).at[0].add(dx)
         tr = W.rollout(controller, g, params, ref, t_final=t_final, dt=1e-3, state0=s0)
         # Reduce inside the jitted function, as Monte-Carlo does: we time the simulation.
         return jnp.mean(jnp.sum(tr.position_error**2, -1)), jnp.mean(tr.torque**2)
 
     if batch is None:
-        fn = jax.jit(lambda g: one(offsets[0], g))
-    else:
-        fn = jax.jit(lambda g: jax.vmap(one, in_axes=(0, None))(offsets, g))
+        return controller, jax.jit(lambda g: one(offsets[0], g))
+    return controller, jax.jit(lambda g: jax.vmap(one, in_axes=(0, None))(offsets, g))
+
+
+def bench_rollout(quick: bool) -> list[dict[str, Any]]:
+    from tuning.bench_peers import numba_smc_loop, numpy_closed_loop
+
+    t_final = 4.0 if quick else T_FINAL
+    n = round(t_final / 1e-3)
+    rows = []
+    # Peers first, so their numbers stand beside ours.
+    t = _best(lambda: numpy_closed_loop(1024, 400, "smc"), 1)
+    np_rate = 1024 * 400 / t
+    rows.append(_row("peer NumPy closed loop SMC (batch 1024)", np_rate, "steps/s"))
+    run = numba_smc_loop()
+    nb_rate = None
+    if run is not None:
+        run(10, 1e-3)
+        t = _best(lambda: run(n, 1e-3), 3)
+        nb_rate = n / t
+        rows.append(_row("peer numba scalar SMC loop (one core)", nb_rate, "steps/s"))
+    batches = [None, 64, 1024] if quick else [None, 64, 1024, 8192]
+    for ctrl, opts in (("fl", {}), ("smc", {"switch": "sign"}), ("fsmc", {"engine": "exact"})):
+        for b in batches:
+            if quick and b == 1024 and ctrl != "fsmc":
+                continue
+            controller, fn = _rollout_fn(ctrl, b, t_final, **opts)
+            g = controller.default_gains()
+            jax.block_until_ready(fn(g))
+            t = _best(lambda fn=fn, g=g: fn(g), 1 if (b or 1) >= 8192 else 3)
+            rate = (b or 1) * n / t
+            peer, pv = ("numba scalar loop", nb_rate) if b is None else ("NumPy batch", np_rate)
+            rows.append(_row(f"rollout {ctrl} batch {b or 1}", rate, "steps/s", peer, pv))
+    return rows
+
+
+# (c), (d), (e) ---------------------------------------------------------------------------
+def _tuner(ctrl: str, batch: int, horizon: float, mode: str) -> Any:
+    from tuning.optimise import Tuner, build_parser, make_config
+
+    cfg = make_config(build_parser().parse_args(
+        ["--ctrl", ctrl, "--batch", str(batch), "--horizon", str(horizon), "--grad-mode", mode,
+         "--heldout", "1"]))
+    return Tuner(cfg)
+
+
+NORMS = {"track": 1e-3, "heading": 1e-2, "chatter": 100.0, "effort": 0.5}
+
+
+def bench_gradient(quick: bool) -> list[dict[str, Any]]:
+    batch, horizon = (4, 4.0) if quick else (16, T_FINAL)
+    rows = []
+    for ctrl in ("smc", "fsmc"):
+        for mode in ("reverse", "forward"):
+            tu = _tuner(ctrl, batch, horizon, mode)
+            keys = tu.batch_keys(0)
+            temp = tu.temperature(0)
+            fwd = jax.jit(lambda z, k, tu=tu, temp=temp: tu.train_loss_value(z, k, temp, NORMS))
+            jax.block_until_ready(fwd(tu.z0, keys))
+            t_f = _best(lambda fwd=fwd, keys=keys, tu=tu: fwd(tu.z0, keys), 3)
+            t0 = time.perf_counter()
+            jax.block_until_ready(tu.value_and_grad(tu.z0, keys, temp, NORMS))
+            compile_s = time.perf_counter() - t0
+            t_g = _best(lambda tu=tu, keys=keys, temp=temp: tu.value_and_grad(
+                tu.z0, keys, temp, NORMS), 2)
+            rows.append(_row(f"gradient {ctrl} {mode} step / forward (batch {batch})", t_g / t_f,
+                             "ratio", note=f"step {t_g:.3f} s, forward {t_f:.3f} s, first call "
+                             f"{compile_s:.1f} s"))
+    return rows
+
+
+def bench_memory(quick: bool) -> list[dict[str, Any]]:
+    batch = 4 if quick else 64
+    horizons = (2.0, 4.0) if quick else (10.0, 20.0, 40.0, 80.0)
+    rows = []
+    for mode in ("reverse", "forward"):
+        for h in horizons:
+            tu = _tuner("fsmc", batch, h, mode)
+            lowered = tu.value_and_grad.lower(tu.z0, tu.batch_keys(0), 0.05, NORMS)
+            mem = lowered.compile().memory_analysis()
+            peak = sum(getattr(mem, f, 0) for f in (
+                "temp_size_in_bytes", "argument_size_in_bytes", "output_size_in_bytes"))
+            rows.append(_row(f"gradient memory fsmc {mode} batch {batch} horizon {h:g} s",
+                             peak / 2**20, "MiB", note="XLA memory analysis"))
+    return rows
+
+
+def bench_compile(quick: bool) -> list[dict[str, Any]]:
+    from wmrjax.rollout import _rollout
+
+    rows = []
+    controller = get_controller("fsmc")
+    params, ref = W.RobotParams(), W.paper_reference()
+    g = controller.default_gains()
     t0 = time.perf_counter()
-    compiled = fn.lower(gains).compile()
-    compile_s = time.perf_counter() - t0
-    jax.block_until_ready(compiled(gains))
-    run_s = _timed(lambda: compiled(gains), repeat)
-    steps = (batch or 1) * round(t_final / 1e-3)
-    return {"ctrl": ctrl, "options": options, "batch": batch or 1, "t_final_s": t_final,
-            "compile_s": compile_s, "run_s": run_s, "steps_per_s": steps / run_s}
+    jax.block_until_ready(W.rollout(controller, g, params, ref, t_final=T_FINAL, dt=1e-3).state)
+    rows.append(_row("compile+run first FSMC rollout (40 s)", time.perf_counter() - t0, "s"))
+    before = _rollout._cache_size()
+    for k in (0.5, 0.7):
+        g2 = g.__class__(kf=k)
+        W.rollout(controller, g2, params.replace(M=9.0 + k), ref, t_final=T_FINAL, dt=1e-3)
+    rows.append(_row("recompilations after new gains/params", _rollout._cache_size() - before,
+                     "programs", note="must be 0"))
+    tu = _tuner("fsmc", 4, 4.0 if quick else T_FINAL, "reverse")
+    t0 = time.perf_counter()
+    jax.block_until_ready(tu.value_and_grad(tu.z0, tu.batch_keys(0), 0.05, NORMS))
+    rows.append(_row("compile+run first FSMC gradient (batch 4)", time.perf_counter() - t0, "s"))
+    n0 = tu.value_and_grad._cache_size()
+    jax.block_until_ready(tu.value_and_grad(tu.z0, tu.batch_keys(7), 0.02, NORMS))
+    rows.append(_row("recompilations after new seeds/temperature",
+                     tu.value_and_grad._cache_size() - n0, "programs", note="must be 0"))
+    return rows
+
+
+CACHE_PROBE = """
+import time, jax
+t0 = time.perf_counter()
+from wmrjax.cache import enable_compilation_cache
+enable_compilation_cache()
+import wmrjax as W
+from wmrjax.controllers import get_controller
+c = get_controller("fsmc")
+tr = W.rollout(c, c.default_gains(), W.RobotParams(), W.paper_reference(), t_final=40.0, dt=1e-3)
+jax.block_until_ready(tr.state)
+print(time.perf_counter() - t0)
+"""
+
+
+def bench_cache(quick: bool) -> list[dict[str, Any]]:
+    rows = []
+    with tempfile.TemporaryDirectory() as d:
+        env = {**os.environ, "WMRJAX_CACHE_DIR": d}
+        times = []
+        for _ in range(2):
+            t0 = time.perf_counter()
+            out = subprocess.run([sys.executable, "-c", CACHE_PROBE], env=env, check=True,
+                                 capture_output=True, text=True)
+            times.append((time.perf_counter() - t0, float(out.stdout.split()[-1])))
+        rows.append(_row("first process: start to first FSMC rollout", times[0][1], "s",
+                         note=f"whole process {times[0][0]:.1f} s, cold cache"))
+        rows.append(_row("second process: start to first FSMC rollout", times[1][1], "s",
+                         "cold", times[0][1], note=f"whole process {times[1][0]:.1f} s"))
+    return rows
+
+
+SECTIONS = {"fuzzy": bench_fuzzy, "rollout": bench_rollout, "gradient": bench_gradient,
+            "memory": bench_memory, "compile": bench_compile, "cache": bench_cache}
 
 
 def machine() -> dict[str, Any]:
     return {"python": platform.python_version(), "jax": jax.__version__,
             "backend": jax.default_backend(), "devices": [str(d) for d in jax.devices()],
             "cpu_count": os.cpu_count(), "platform": platform.platform(),
-            "dtype": str(jnp.result_type(float))}
+            "processor": platform.processor(), "dtype": str(jnp.result_type(float))}
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m tuning.benchmark", description=__doc__)
+    p = argparse.ArgumentParser(prog="python -m tuning.benchmark", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--quick", action="store_true", help="short horizons, small batches")
     p.add_argument("--json", help="also write the results to this JSON file")
+    p.add_argument("--only", default=",".join(SECTIONS),
+                   help=f"comma-separated sections [{','.join(SECTIONS)}]")
     args = p.parse_args(argv)
-    t_final = 4.0 if args.quick else 40.0
-    batches = [None, 64] if args.quick else [None, 64, 1024]
-    repeat = 2 if args.quick else 3
-    results: dict[str, Any] = {"machine": machine(), "rollout": []}
-    print(f"machine: {results['machine']['platform']}, {results['machine']['cpu_count']} cores, "
-          f"jax {jax.__version__} ({jax.default_backend()}), {results['machine']['dtype']}")
-    print(f"{'controller':<22}{'batch':>7}{'compile s':>11}{'run s':>9}{'steps/s':>12}")
-    for ctrl, opts in [("fl", {})]:
-        for b in batches:
-            r = rollout_throughput(ctrl, b, t_final, repeat, **opts)
-            results["rollout"].append(r)
-            label = ctrl + "".join(f" {k}={v}" for k, v in opts.items())
-            print(f"{label:<22}{r['batch']:>7}{r['compile_s']:>11.2f}{r['run_s']:>9.3f}"
-                  f"{r['steps_per_s']:>12.3e}")
+    only = [s for s in args.only.split(",") if s]
+    bad = [s for s in only if s not in SECTIONS]
+    if bad:
+        p.error(f"--only: unknown sections {bad}; allowed: {', '.join(SECTIONS)}")
+    info = machine()
+    print(f"machine: {info['platform']}, {info['cpu_count']} cores, jax {info['jax']} "
+          f"({info['backend']}), {info['dtype']}", flush=True)
+    results: dict[str, Any] = {"machine": info, "quick": args.quick}
+    for name in only:
+        print(f"[{name}]", flush=True)
+        results[name] = SECTIONS[name](args.quick)
     if args.json:
-        tmp = args.json + ".tmp"
-        with open(tmp, "w") as fh:
-            json.dump(results, fh, indent=2)
-        os.replace(tmp, args.json)
+        from wmrjax.io import atomic_write_json
+
+        atomic_write_json(args.json, results)
     return 0
 
 

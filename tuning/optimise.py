@@ -241,6 +241,8 @@ class Tuner:
             loss = reduce_batch(costs, c["objective"], c["alpha"])
             return loss, ({k: jnp.mean(v) for k, v in terms.items()}, jnp.sum(div))
 
+        self.train_loss_value = lambda z, keys, temperature, norms: train_loss(
+            z, keys, temperature, norms)[0]
         n_params = sum(2 for _ in self.space.names)
         mode = c["grad_mode"]
         self.grad_mode = ("forward" if n_params < 4 else "reverse") if mode == "auto" else mode
@@ -568,6 +570,9 @@ def main(argv: list[str] | None = None) -> int:
         state = None
     import jax
 
+    from wmrjax.cache import enable_compilation_cache
+
+    enable_compilation_cache()
     if config["x64"]:
         jax.config.update("jax_enable_x64", True)
     from tuning.checkpoint import save_checkpoint

@@ -24,6 +24,8 @@ from wmrjax.trajectory import Trajectory
 
 __all__ = ["ensemble_rollout", "initial_state", "run_one"]
 
+DEFAULT_BOUND = DivergenceBound()
+
 Array = Any
 
 
@@ -37,7 +39,7 @@ def initial_state(reference: Reference, offset: Array) -> Array:
 def run_one(controller: Any, gains: Any, scenario: Any, key: Array, nominal: RobotParams,
             reference: Reference, *, t_final: float, dt: float,
             control_period: float | None = None, offset0: Array | None = None,
-            bound: DivergenceBound = DivergenceBound(),
+            bound: DivergenceBound = DEFAULT_BOUND,
             checkpoint_every: int | None = None) -> Trajectory:
     """One run of the ensemble: the realisation drawn from ``key``."""
     grid = make_time_grid(t_final, dt, control_period)

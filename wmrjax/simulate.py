@@ -169,6 +169,9 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     import jax
 
+    from wmrjax.cache import enable_compilation_cache
+
+    enable_compilation_cache()
     if args.x64:
         jax.config.update("jax_enable_x64", True)
     import jax.numpy as jnp
