@@ -1,5 +1,7 @@
 """The tuner: gradients vs finite differences, determinism, kill-and-resume, divergence."""
 
+import csv
+import io
 import json
 import os
 import random
@@ -9,7 +11,6 @@ import sys
 import time
 from pathlib import Path
 
-import jax
 import numpy as np
 import pytest
 
@@ -115,18 +116,24 @@ def test_corrupted_checkpoint_is_reported(tmp_path):
 
 
 def test_diverging_runs_are_penalised_and_gains_stay_finite(tmp_path):
-    """Initial FL gains so high that the sampled loop diverges on a wrong-mass plant in
-    part of the batch: the tuner still writes finite gains."""
+    """k_d T = 2 at the nominal mass: a sampled PD loop on the edge of stability, so the
+    runs whose true mass is below nominal (half of the 'paper' scenario's draws) diverge.
+    The tuner counts them, penalises them, and writes finite gains."""
     init = tmp_path / "init.json"
     init.write_text(json.dumps({"format": "wmrjax-gains/1", "controllers": {"fl": {
-        "gains": {"kp": [2000.0, 2000.0], "kd": [150.0, 150.0]}}}}))
+        "gains": {"kp": [25.0, 25.0], "kd": [100.0, 100.0]}}}}))
     out = tmp_path / "div"
-    r = _run(out, "--init", str(init), "--control-period", "0.01", "--dt", "0.001")
+    cmd = [sys.executable, "-m", "tuning.optimise", "--ctrl", "fl", "--horizon", "2",
+           "--batch", "8", "--iters", "4", "--heldout", "8", "--eval-every", "2",
+           "--control-period", "0.02", "--no-plots", "--init", str(init), "--out", str(out)]
+    r = subprocess.run(cmd, cwd=ROOT, env={**os.environ, "WMRJAX_NO_PROGRESS": "1"},
+                       capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr
     g = _gains(out)
     assert all(np.isfinite(v).all() for v in g.values())
-    hist = (out / "history.csv").read_text()
-    assert "diverged" in hist.splitlines()[0]
+    rows = list(csv.DictReader(io.StringIO((out / "history.csv").read_text())))
+    assert sum(int(row["diverged"]) for row in rows) > 0  # the case is not vacuous
+    assert all(np.isfinite(float(row["loss"])) for row in rows)
 
 
 @pytest.mark.parametrize("argv,match", [
