@@ -5,7 +5,6 @@ import io
 import json
 import os
 import random
-import signal
 import subprocess
 import sys
 import time
@@ -62,37 +61,60 @@ def _gains(out):
     return json.loads((Path(out) / "gains.json").read_text())["controllers"]["fl"]["gains"]
 
 
+KILL_ARGS = ["--ctrl", "fl", "--horizon", "4", "--batch", "8", "--iters", "40",
+             "--heldout", "2", "--eval-every", "10", "--checkpoint-every", "3", "--no-plots"]
+
+
 @pytest.mark.slow
 def test_kill_and_resume_reaches_the_same_gains(tmp_path):
+    """SIGKILL at random moments, several times, then --resume: the final gains and history
+    equal those of an uninterrupted run with the same seed."""
+    from tuning.checkpoint import load_checkpoint
+
+    env = {**os.environ, "WMRJAX_NO_PROGRESS": "1"}
     ref = tmp_path / "uninterrupted"
-    r = _run(ref)
+    r = subprocess.run([sys.executable, "-m", "tuning.optimise", *KILL_ARGS, "--out", str(ref)],
+                       cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr
-    expected = _gains(ref)
-    hist = (ref / "history.csv").read_text()
     out = tmp_path / "killed"
     rng = random.Random(0)
-    env = {**os.environ, "WMRJAX_NO_PROGRESS": "1"}
-    base = [sys.executable, "-m", "tuning.optimise", "--ctrl", "fl", "--horizon", "0.5",
-            "--batch", "2", "--iters", "8", "--heldout", "2", "--eval-every", "4",
-            "--checkpoint-every", "2", "--no-plots", "--out", str(out)]
-    kills = 0
-    for attempt in range(12):
-        resume = ["--resume"] if (out / "checkpoint.pkl").exists() else ["--overwrite"]
-        p = subprocess.Popen(base + resume, cwd=ROOT, env=env, stdout=subprocess.PIPE,
+    kills, resumed_from = 0, []
+    for attempt in range(40):
+        ck = out / "checkpoint.pkl"
+        if ck.exists():
+            resumed_from.append(load_checkpoint(ck)["iteration"])
+        flag = ["--resume"] if ck.exists() else []
+        p = subprocess.Popen([sys.executable, "-m", "tuning.optimise", *KILL_ARGS, "--out",
+                              str(out), *flag], cwd=ROOT, env=env, stdout=subprocess.PIPE,
                              stderr=subprocess.PIPE, text=True)
-        if attempt < 3:
-            time.sleep(rng.uniform(2.0, 8.0))
+        if kills < 3 and attempt < 30:
+            # Kill at a random moment after the run has made progress past its last
+            # checkpoint (so kills land mid-run, not only during start-up).
+            start_iter = resumed_from[-1] if resumed_from else -1
+            deadline = time.time() + 300
+            while p.poll() is None and time.time() < deadline:
+                time.sleep(0.1)
+                try:
+                    if load_checkpoint(ck)["iteration"] > start_iter:
+                        break
+                except ValueError:
+                    pass  # not written yet
+            time.sleep(rng.uniform(0.0, 0.8))
             if p.poll() is None:
-                p.send_signal(signal.SIGKILL)
+                p.kill()
                 kills += 1
-            p.wait()
-            continue
+                p.wait()
+                continue
         _, err = p.communicate(timeout=600)
         assert p.returncode == 0, err
-        break
+        if (out / "gains.json").exists():
+            break
     assert kills >= 1
-    assert _gains(out) == expected
-    assert (out / "history.csv").read_text().splitlines()[0] == hist.splitlines()[0]
+    assert any(i > 0 for i in resumed_from), resumed_from  # some kill hit mid-run
+    assert _gains(out) == _gains(ref)
+    ref_hist = [ln.split(",")[:3] for ln in (ref / "history.csv").read_text().splitlines()]
+    out_hist = [ln.split(",")[:3] for ln in (out / "history.csv").read_text().splitlines()]
+    assert out_hist == ref_hist  # iteration, loss, grad norm: the same trajectory
 
 
 def test_same_seed_same_gains_and_existing_out_refused(tmp_path):

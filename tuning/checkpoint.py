@@ -23,8 +23,23 @@ MAGIC = b"WMRJAX-CKPT-1\n"
 
 
 def to_numpy(tree: Any) -> Any:
-    """JAX arrays -> NumPy arrays, everywhere in a pytree (for pickling)."""
-    return jax.tree_util.tree_map(lambda x: np.asarray(x) if hasattr(x, "shape") else x, tree)
+    """JAX arrays -> NumPy arrays, everywhere in nested dicts/lists/tuples and pytrees.
+
+    Plain containers are walked by hand, not with ``tree_map``: that would sort dict keys
+    and so change, e.g., the column order of a history restored from a checkpoint.
+    """
+    if isinstance(tree, dict):
+        return {k: to_numpy(v) for k, v in tree.items()}
+    if isinstance(tree, list):
+        return [to_numpy(v) for v in tree]
+    if type(tree) is tuple:
+        return tuple(to_numpy(v) for v in tree)
+    if isinstance(tree, jax.Array):
+        return np.asarray(tree)
+    if hasattr(tree, "__dataclass_fields__") or type(tree).__module__.startswith("optax"):
+        return jax.tree_util.tree_map(lambda x: np.asarray(x) if hasattr(x, "shape") else x,
+                                      tree)
+    return tree
 
 
 def save_checkpoint(path: str | Path, state: dict[str, Any]) -> None:
