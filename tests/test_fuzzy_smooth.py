@@ -1,5 +1,8 @@
 """The smooth variant: convergence to the exact surface, documented bounds, gradients."""
 
+import functools
+import itertools
+
 import jax
 
 jax.config.update("jax_enable_x64", True)
@@ -29,7 +32,7 @@ def _smooth_fn(engine):
 
 
 def max_dev(engine, taus, s=S, d=D):
-    exact = engine(s, d)
+    exact = jax.jit(engine.__call__)(s, d)
     f = _smooth_fn(engine)
     return [float(jnp.max(jnp.abs(f(s, d, t) - exact))) for t in taus]
 
@@ -55,7 +58,7 @@ def test_default_temperature_is_used():
 def test_converges_to_exact(kw):
     taus = [0.1, 0.03, 0.01, 0.003, 1e-3, 1e-4]
     devs = max_dev(paper_engine(**kw), taus, S[::3, ::3], D[::3, ::3])
-    assert all(b < a for a, b in zip(devs[:-1], devs[1:])), devs
+    assert all(b < a for a, b in itertools.pairwise(devs)), devs
     assert devs[-1] < 5e-4, devs
 
 
@@ -66,21 +69,27 @@ def test_float32_smooth_matches_float64():
     assert float(jnp.max(jnp.abs(a - f(S, D, 0.05)))) < 1e-5
 
 
+_GRAD_PAPER = jax.jit(jax.vmap(
+    jax.grad(lambda a, b, t: PAPER.smooth(a, b, temperature=t), argnums=(0, 1, 2)),
+    in_axes=(0, 0, None)))
+_GRAD_EXACT = jax.jit(jax.vmap(jax.grad(PAPER.__call__, argnums=(0, 1))))
+
+
 def _grads(engine, s, d, tau):
-    g = jax.grad(lambda a, b, t: engine.smooth(a, b, temperature=t), argnums=(0, 1, 2))
-    return jax.jit(jax.vmap(g, in_axes=(0, 0, None)))(s, d, tau)
+    assert engine is PAPER
+    return _GRAD_PAPER(s, d, tau)
 
 
 @pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64])
 def test_gradients_finite_everywhere(dtype):
-    pts = np.array(BREAKS + [-1e6, 1e6, -1e30, 1e30, -1.2, 1.2, 0.25])
+    pts = np.array([*BREAKS, -1000000.0, 1000000.0, -1e+30, 1e+30, -1.2, 1.2, 0.25])
     s, d = (jnp.asarray(a.ravel(), dtype) for a in np.meshgrid(pts, pts))
     for tau in [0.5, 0.05, 1e-3, 1e-6]:
         for g in _grads(PAPER, s, d, jnp.asarray(tau, dtype)):
             assert g.dtype == dtype
             assert bool(jnp.all(jnp.isfinite(g))), tau
     # the exact engine's (piecewise) gradient is finite too
-    ge = jax.vmap(jax.grad(PAPER.__call__, argnums=(0, 1)))(s, d)
+    ge = _GRAD_EXACT(s, d)
     assert all(bool(jnp.all(jnp.isfinite(g))) for g in ge)
 
 
@@ -89,15 +98,18 @@ def test_gradient_matches_central_differences():
     pts = np.concatenate([rng.uniform(-1.3, 1.3, (40, 2)),
                           np.array([[b, c] for b in BREAKS[::3] for c in BREAKS[1::3]])])
     s, d = jnp.asarray(pts[:, 0]), jnp.asarray(pts[:, 1])
+    f = _smooth_fn(PAPER)
     for tau in [0.1, 0.02]:
         gs, gd, gt = _grads(PAPER, s, d, tau)
         f = _smooth_fn(PAPER)
-        h = 1e-6
+        # C^1 with piecewise-continuous second derivative: the central difference is
+        # O(h^2) accurate except within h of a band edge, where it is O(h / tau)
+        h = 1e-7
         fs = (f(s + h, d, tau) - f(s - h, d, tau)) / (2 * h)
         fd = (f(s, d + h, tau) - f(s, d - h, tau)) / (2 * h)
         ft = (f(s, d, tau + h) - f(s, d, tau - h)) / (2 * h)
         for a, b in [(gs, fs), (gd, fd), (gt, ft)]:
-            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6, atol=1e-6)
 
 
 def test_traced_temperature_does_not_recompile():
@@ -136,12 +148,46 @@ def test_quadrature_fallback_converges():
         assert not e.structured
         g = np.linspace(-1.1, 1.1, 23)
         a, b = (jnp.asarray(v) for v in np.meshgrid(g, g))
-        devs = max_dev(e, [0.1, 0.01, 1e-3, 1e-5], a, b)
-        assert all(q < p for p, q in zip(devs[:-1], devs[1:])), devs
+        exact = jax.jit(e.__call__)(a, b)
+        f = _smooth_fn(e)
+        devs = [float(jnp.max(jnp.abs(f(a, b, t) - exact))) for t in [0.1, 0.01, 1e-3, 1e-5]]
+        assert all(q < p for p, q in itertools.pairwise(devs)), devs
         assert devs[-1] < 1e-4, devs
-        gr = jax.vmap(jax.grad(lambda p, q: e.smooth(p, q, temperature=0.01)))(
+        gr = jax.jit(jax.vmap(jax.grad(functools.partial(e.smooth, temperature=0.01))))(
             a.ravel(), b.ravel())
         assert bool(jnp.all(jnp.isfinite(gr)))
+
+
+@pytest.mark.parametrize(
+    "kw", [{}, {"implication": "prod"}, {"aggregation": "sum"}, {"and_op": "prod"},
+           {"defuzzification": "weighted_average"}],
+)
+def test_unrolled_and_stacked_forms_agree(kw):
+    """The value comes from the unrolled code, derivatives from the stacked form."""
+    from wmrjax.fuzzy.ops import EXACT, SmoothOps
+    from wmrjax.fuzzy.stacked import stacked_output
+
+    e = paper_engine(**kw)
+    s, d = S[::4, ::4].ravel(), D[::4, ::4].ravel()
+    unrolled = jax.jit(lambda a, b, t: e._smooth_unrolled([a, b], t))
+    stacked = jax.jit(lambda a, b, t: stacked_output(e, [a, b], SmoothOps(t, a.dtype)))
+    for tau in [0.2, 0.05, 1e-3]:
+        dev = jnp.max(jnp.abs(unrolled(s, d, tau) - stacked(s, d, tau)))
+        assert float(dev) < 1e-13
+    # with the exact ops the stacked form is the exact engine
+    c = jax.jit(lambda a, b: stacked_output(e, [a, b], EXACT))(s, d)
+    assert float(jnp.max(jnp.abs(c - jax.jit(e.__call__)(s, d)))) < 1e-13
+
+
+def test_forward_mode_and_reverse_mode_agree():
+    s, d = S[::30, ::30].ravel(), D[::30, ::30].ravel()
+
+    def f(a):
+        return PAPER.smooth(a, d, temperature=0.03)
+
+    _, jv = jax.jit(lambda a: jax.jvp(f, (a,), (jnp.ones_like(a),)))(s)
+    gr = jax.jit(jax.grad(lambda a: jnp.sum(f(a))))(s)
+    np.testing.assert_allclose(np.asarray(jv), np.asarray(gr), rtol=1e-12, atol=1e-14)
 
 
 def test_smooth_rejects_unsupported_defuzzification():

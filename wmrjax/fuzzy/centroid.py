@@ -47,6 +47,7 @@ maxima. Cost ``O(K log K)`` per point with ``K = O(n^2)`` candidates.
 from __future__ import annotations
 
 import functools
+import itertools
 from dataclasses import dataclass
 from typing import Any
 
@@ -72,7 +73,7 @@ Edge = tuple[float, float, float, float]  # (x0, x1, y0, y1) with x1 > x0
 def _edges(poly: Polyline) -> tuple[Edge, ...]:
     """Non-degenerate edges of a polyline (zero length or identically zero dropped)."""
     out = []
-    for (x0, y0), (x1, y1) in zip(poly[:-1], poly[1:]):
+    for (x0, y0), (x1, y1) in itertools.pairwise(poly):
         if x1 > x0 and not (y0 == 0.0 and y1 == 0.0):
             out.append((float(x0), float(x1), float(y0), float(y1)))
     return tuple(out)
@@ -143,7 +144,7 @@ def structured_plan(
         overlap_edges.append(_edges(polyline_min(p, q)))
         xs = sorted({x for x, _ in p} | {x for x, _ in q})
         cells = []
-        for x0, x1 in zip(xs[:-1], xs[1:]):
+        for x0, x1 in itertools.pairwise(xs):
             if not x1 > x0:
                 continue
             f0, f1 = _poly_eval(p, x0, +1), _poly_eval(p, x1, -1)
@@ -227,7 +228,9 @@ def _cell_min_scaled(c: Cell, hf: Array, hg: Array) -> tuple[Array, Array]:
         same = d0 * d1 >= 0
         delta = d1 - d0
         dsafe = jnp.where(same, jnp.ones_like(delta), delta)
-        abs_int = jnp.where(same, jnp.abs(d0 + d1) / 2.0, (d0 * d0 + d1 * d1) / (2.0 * jnp.abs(dsafe)))
+        abs_int = jnp.where(
+            same, jnp.abs(d0 + d1) / 2.0, (d0 * d0 + d1 * d1) / (2.0 * jnp.abs(dsafe))
+        )
         tabs_int = jnp.where(
             same,
             jnp.abs(d0 + 2.0 * d1) / 6.0,
@@ -277,20 +280,20 @@ def structured_centroid(
         assert strengths is not None
         for j in range(n):
             for w in strengths[j]:
-                a, m = _poly_clip(plan.set_edges[j], w, ops)
-                areas += a
-                moms += m
+                pa, pm = _poly_clip(plan.set_edges[j], w, ops)
+                areas += pa
+                moms += pm
     else:  # max + min
         for j in range(n):
-            a, m = _poly_clip(plan.set_edges[j], levels[j], ops)
-            areas += a
-            moms += m
+            pa, pm = _poly_clip(plan.set_edges[j], levels[j], ops)
+            areas += pa
+            moms += pm
         for j, edges in enumerate(plan.overlap_edges):
             if edges:
                 c = ops.min_nn(levels[j], levels[j + 1])
-                a, m = _poly_clip(edges, c, ops)
-                neg_areas += a
-                neg_moms += m
+                pa, pm = _poly_clip(edges, c, ops)
+                neg_areas += pa
+                neg_moms += pm
     zero = jnp.zeros_like(levels[0])
     den = sum(areas, zero) - sum(neg_areas, zero)
     num = sum(moms, zero) - sum(neg_moms, zero)

@@ -33,7 +33,10 @@ in float32 and float64. The engine is a frozen dataclass of tuples: hashable, so
 be a static argument of ``jax.jit`` or a static field of a controller.
 
 ``engine.smooth(x_1, ..., x_m, temperature=DEFAULT_TEMPERATURE)`` is the differentiable
-surrogate of :mod:`wmrjax.fuzzy.smooth`; ``temperature`` may be traced.
+(C^1) surrogate of :mod:`wmrjax.fuzzy.smooth`; ``temperature`` may be traced. Its value
+comes from the same unrolled code as the exact engine, its derivatives from the stacked
+form of :mod:`wmrjax.fuzzy.stacked` (a ``jax.custom_jvp``), because XLA compiles the
+reverse pass of the unrolled graph very badly.
 
 ``engine.evaluate(..., path="auto" | "structured" | "general")`` forces a centroid
 method: the *structured* closed form (chosen automatically when the output partition
@@ -47,6 +50,7 @@ import functools
 from dataclasses import dataclass
 from typing import Any
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -55,7 +59,8 @@ from wmrjax.fuzzy.membership import input_memberships
 from wmrjax.fuzzy.ops import EXACT, SmoothOps
 from wmrjax.fuzzy.rules import aggregate_levels, normalize_rules, rule_groups, rule_strengths
 from wmrjax.fuzzy.sets import FuzzyVariable
-from wmrjax.fuzzy.smooth import DEFAULT_TEMPERATURE, quadrature_centroid
+from wmrjax.fuzzy.smooth import DEFAULT_TEMPERATURE
+from wmrjax.fuzzy.stacked import _slots, stacked_output
 
 __all__ = ["AGGREGATIONS", "AND_OPS", "DEFUZZIFICATIONS", "IMPLICATIONS", "MamdaniEngine"]
 
@@ -205,7 +210,7 @@ class MamdaniEngine:
         set_idx, h = self._pieces(strengths, levels)
         u = jnp.asarray(u, x[0].dtype)
         shape = jnp.broadcast_shapes(u.shape, x[0].shape)
-        if not set_idx:
+        if not set_idx or h is None:
             return jnp.zeros(shape, x[0].dtype)
         h = jnp.broadcast_to(h, (*shape, h.shape[-1]))
         u = jnp.broadcast_to(u, shape)[..., None]
@@ -220,7 +225,7 @@ class MamdaniEngine:
 
         ``temperature``: ``tau > 0`` (may be a traced scalar; clamped below at a tiny
         positive value). ``quad_cells``: only for structures without a smooth closed form
-        (see :func:`wmrjax.fuzzy.smooth.quadrature_centroid`).
+        (see :func:`wmrjax.fuzzy.smooth.quadrature_stacked`).
         """
         if self.defuzzification not in ("centroid", "weighted_average"):
             raise ValueError(
@@ -228,22 +233,57 @@ class MamdaniEngine:
                 f"'weighted_average', not {self.defuzzification!r}"
             )
         x = self._prepare(xs)
-        ops = SmoothOps(temperature, x[0].dtype)
-        strengths, levels = self._fire(x, ops)
+        shape = x[0].shape
+        flat = [v.reshape(-1) for v in x]
+        tau = jnp.asarray(temperature, flat[0].dtype)
+        return _smooth_flat(self, quad_cells, tau, *flat).reshape(shape)
+
+    def _smooth_unrolled(self, xs: list[Array], tau: Array) -> Array:
+        """Smooth value by the unrolled code (one fused loop); same math as stacked."""
+        ops = SmoothOps(tau, xs[0].dtype)
+        width = _slots(self.rules, tuple(len(v.sets) for v in self.inputs),
+                       len(self.output.sets))[1]
+        mus = [input_memberships(v, x, ops) for v, x in zip(self.inputs, xs)]
+        strengths = rule_strengths(mus, self._groups(), self.and_op, ops)
+        levels = aggregate_levels(strengths, self.aggregation, ops, like=xs[0], width=width)
         mid = self.output.midpoint
         if self.defuzzification == "weighted_average":
             return _weighted_average(levels, self._peaks(), mid)
         plan = structured_plan(self.output, self.implication, self.aggregation)
-        if plan is not None and plan.smooth_ok:
-            num, den = structured_centroid(plan, levels, strengths, ops)
-        else:
-            set_idx, h = self._pieces(strengths, levels)
-            if not set_idx:
-                return jnp.full_like(x[0], mid)
-            num, den = quadrature_centroid(
-                self.output, set_idx, h, self.implication, self.aggregation, ops, quad_cells
-            )
+        assert plan is not None  # callers check _smooth_has_closed_form()
+        num, den = structured_centroid(plan, levels, strengths, ops)
         return safe_ratio(num, den, mid)
+
+    def _smooth_has_closed_form(self) -> bool:
+        if self.defuzzification == "weighted_average":
+            return True
+        plan = structured_plan(self.output, self.implication, self.aggregation)
+        return plan is not None and plan.smooth_ok
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0, 1))
+def _smooth_flat(engine: MamdaniEngine, quad_cells: int, tau: Array, *xs: Array) -> Array:
+    """Smooth output for flat inputs.
+
+    Value: the unrolled code (a single fused loop, fastest) when the smooth closed form
+    applies, else the stacked code. Derivatives (forward or reverse mode): always through
+    the stacked code, whose reverse pass XLA compiles well (see :mod:`~wmrjax.fuzzy.stacked`);
+    it computes the same function (same formulas and pairing; tested to 1e-12).
+    """
+    if engine._smooth_has_closed_form():
+        return engine._smooth_unrolled(list(xs), tau)
+    return stacked_output(engine, list(xs), SmoothOps(tau, xs[0].dtype), quad_cells)
+
+
+@_smooth_flat.defjvp
+def _smooth_flat_jvp(engine: MamdaniEngine, quad_cells: int, primals: tuple, tangents: tuple):
+    out = _smooth_flat(engine, quad_cells, *primals)
+
+    def stacked(tau: Array, *xs: Array) -> Array:
+        return stacked_output(engine, list(xs), SmoothOps(tau, xs[0].dtype), quad_cells)
+
+    _, dout = jax.jvp(stacked, primals, tangents)
+    return out, dout
 
 
 @functools.lru_cache(maxsize=256)

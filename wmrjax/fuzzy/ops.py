@@ -27,11 +27,10 @@ all the code (memberships, rule firing, the closed-form centroid):
       for inputs as large as ``1e30`` in float32.
 
     Why piecewise quadratics and not ``sqrt``/``exp`` smoothing (C-infinity): XLA does
-    not duplicate "expensive" ops (sqrt, rsqrt, divide, exp, log) that have several
-    users, and the reverse pass of a sqrt-smoothed engine has hundreds of such nodes; it
-    was compiled into ~1150 kernels and took 24 ms per gradient of a 1024-point batch
-    (270x the forward pass) and 20-40 s to compile. With only add/mul/compare/select the
-    forward and backward passes fuse into a few loops.
+    not fuse "expensive" ops (sqrt, rsqrt, divide, exp, log) that have several users. A
+    sqrt-smoothed engine needed a division-free rewrite just to fuse its forward pass,
+    and its reverse pass still became ~1150 kernels (24 ms per gradient of a 1024-point
+    batch, 20-40 s to compile). Only add/mul/compare/select here.
 
 The temperature is in units of membership grade (and of the shortest ramp length for the
 saturation and for vertical edges), so one value suits any universe.
@@ -95,6 +94,8 @@ class SmoothOps:
 
     def __init__(self, tau: Array, dtype: Any) -> None:
         tau = jnp.asarray(tau, dtype)
+        if tau.ndim:
+            raise ValueError(f"temperature must be a scalar, got shape {tau.shape}")
         # tau <= 0 would divide by 0 in 1/(4 tau); clamp it to a tiny positive value
         self.tau = jnp.maximum(tau, smallest_temperature(dtype))
         self.inv4 = 0.25 / self.tau  # scalar: the array ops stay division-free
@@ -124,13 +125,30 @@ class SmoothOps:
     def relu(self, x: Array) -> Array:
         return self.max(x, jnp.zeros_like(x))
 
+    def _nn(self, a: Array, b: Array, upper: bool) -> Array:
+        # Zero-preserving smooth min / max of grades a, b >= 0, written through
+        # sigma = a + b and |d| = |a - b| only:
+        #   min_nn = (sigma - |d|)/2 - c(|d|) + c(sigma),  max_nn = sigma - min_nn,
+        # with c(x) = (tau - x)_+^2 / (4 tau). At a = 0, sigma = |d| = b and everything
+        # cancels exactly. Each operand is used twice (not four times as in
+        # "a + b - min(a, b)"): in a tree of smooth maxima XLA duplicates shared operands
+        # across kernels in the reverse pass, and that reuse factor compounds per level
+        # (a depth-3 tree went from ~35 ms to well under 1 ms per 1024-point gradient).
+        # The kink of |d| at 0 cancels against c(|d|) whatever the sign convention of
+        # d|x|/dx at 0, so jnp.abs is safe here.
+        sigma = a + b
+        ad = jnp.abs(a - b)
+        half = 0.5 * ad
+        corr = self._corner(self.tau, ad, self.inv4) - self._corner(self.tau, sigma, self.inv4)
+        if upper:
+            return 0.5 * sigma + half + corr
+        return 0.5 * sigma - half - corr
+
     def min_nn(self, a: Array, b: Array) -> Array:
-        # a, b >= 0: the smooth min plus (t - (a + b))_+^2 / (4 t). When a = 0 (or
-        # b = 0), a + b = |a - b| and the two corrections cancel: exactly 0.
-        return self.min(a, b) + self._corner(self.tau, a + b, self.inv4)
+        return self._nn(a, b, False)
 
     def max_nn(self, a: Array, b: Array) -> Array:
-        return a + b - self.min_nn(a, b)
+        return self._nn(a, b, True)
 
     def saturate(self, x: Array, lo: float, hi: float, scale: float) -> Array:
         t = self.tau * scale

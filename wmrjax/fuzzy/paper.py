@@ -13,6 +13,17 @@ MODEL.md). ``u_f > 0`` when ``s < 0``; the controller uses ``u_r = -K_f u_f``.
 ``paper_engine(and_op="min", implication="min", aggregation="max",
 defuzzification="centroid")`` returns the engine (the paper's choice is the default:
 min AND, min implication, max aggregation, centroid); the keywords give variants.
+
+Properties (tested): ``u(-s, -sdot) = -u(s, sdot)``, ``u(s, sdot) = u(sdot, s)`` (Table I
+is symmetric), ``u(0, 0) = 0``, ``|u| <= 8/9``. **Not monotone**: although Table I is
+non-increasing along rows and columns, the min-max-centroid surface is not -- where two
+neighbouring rules share a consequent (e.g. (NB, NB) and (NM, NB) both give PB) that set's
+clip level ``max(mu_NB(s), mu_NM(s))`` dips to 1/2 between the peaks, its clipped shape
+widens towards the centre and the centroid moves against the table. ``u`` rises with
+``s`` on ~8 % of the plane, by at most 0.0301 (from s = -0.833 to s = -0.712 at
+sdot = -0.955, confirmed with scikit-fuzzy); likewise in ``sdot``. The variants with
+product implication and product AND (max or sum aggregation), or with product
+implication and sum aggregation, are monotone.
 """
 
 from __future__ import annotations

@@ -19,9 +19,11 @@ It is stored as nested tuples (hashable).
     weighted-average defuzzification.
 
 The firing is unrolled (one fused elementwise kernel under ``jit``); premises shared by
-several rules (prefixes of the index tuple) are computed once. Reductions are balanced
-trees: fewer dependent steps, and for the smooth ops the error of a k-fold smooth max
-grows like ``log2(k)`` instead of ``k``.
+several rules (prefixes of the index tuple) are computed once, so the traced graph grows
+with the number of rules (fine up to a few thousand). Reductions are trees: fewer
+dependent steps, and for the smooth ops the error of a k-fold smooth max grows like
+``log2(k)`` instead of ``k``; the smooth engine uses the "halving" pairing of
+:func:`halving_reduce_list`, the one its stacked form uses.
 """
 
 from __future__ import annotations
@@ -32,7 +34,14 @@ from typing import Any
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["aggregate_levels", "normalize_rules", "rule_groups", "rule_strengths", "tree_reduce"]
+__all__ = [
+    "aggregate_levels",
+    "halving_reduce_list",
+    "normalize_rules",
+    "rule_groups",
+    "rule_strengths",
+    "tree_reduce",
+]
 
 Array = Any
 
@@ -139,10 +148,39 @@ def rule_strengths(
     return [[fire(idx) for idx in g] for g in groups]
 
 
+def halving_reduce_list(xs: Sequence[Array], op: Callable, width: int) -> Array | None:
+    """Reduce ``xs`` padded with empty slots to ``width`` (a power of two) by pairing
+    slot ``i`` with slot ``i + width/2`` repeatedly; an empty slot is the identity.
+
+    This is the pairing of :func:`wmrjax.fuzzy.stacked.halving_reduce` (whose empty slots
+    hold exact zeros, and ``max_nn(x, 0) == x`` exactly), so the unrolled and the stacked
+    smooth engines compute the same non-associative smooth max.
+    """
+    slots: list[Array | None] = [*xs, *([None] * (width - len(xs)))]
+    while len(slots) > 1:
+        h = len(slots) // 2
+        nxt: list[Array | None] = []
+        for p, q in zip(slots[:h], slots[h:]):
+            nxt.append(p if q is None else q if p is None else op(p, q))
+        slots = nxt
+    return slots[0]
+
+
 def aggregate_levels(
-    strengths: Sequence[Sequence[Array]], aggregation: str, ops: Any, like: Array
+    strengths: Sequence[Sequence[Array]], aggregation: str, ops: Any, like: Array,
+    width: int | None = None,
 ) -> list[Array]:
-    """Per output set, max or sum of its rules' strengths (see the module docstring)."""
+    """Per output set, max or sum of its rules' strengths (see the module docstring).
+
+    ``width``: use the halving pairing over that many slots (see
+    :func:`halving_reduce_list`) instead of a balanced tree.
+    """
     zero = jnp.zeros_like(like)
     op = ops.max_nn if aggregation == "max" else (lambda a, b: a + b)
-    return [tree_reduce(g, op) if len(g) else zero for g in strengths]
+    if width is None:
+        return [tree_reduce(g, op) if len(g) else zero for g in strengths]
+    out = []
+    for g in strengths:
+        r = halving_reduce_list(g, op, width) if len(g) else None
+        out.append(zero if r is None else r)
+    return out

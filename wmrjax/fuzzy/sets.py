@@ -26,6 +26,7 @@ once per engine at trace time, the piecewise-linear shapes the exact centroid in
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -164,7 +165,7 @@ class FuzzyVariable:
                     f"variable {self.name!r}: set {s.name!r} with support [{s.a}, {s.d}] "
                     f"does not meet the universe [{lo}, {hi}]"
                 )
-        for prev, nxt in zip(sets[:-1], sets[1:]):
+        for prev, nxt in itertools.pairwise(sets):
             for k in "abcd":
                 if getattr(nxt, k) < getattr(prev, k):
                     raise ValueError(
@@ -256,11 +257,11 @@ def _poly_eval(poly: Polyline, x: float, side: int) -> float:
     """Value of a polyline at x; at a vertical step take the left (-1) or right (+1) limit."""
     pts = poly
     if side < 0:
-        for (x0, y0), (x1, y1) in zip(pts[:-1], pts[1:]):
+        for (x0, y0), (x1, y1) in itertools.pairwise(pts):
             if x0 < x <= x1:
                 return y0 + (y1 - y0) * (x - x0) / (x1 - x0)
         return pts[0][1]
-    for (x0, y0), (x1, y1) in zip(pts[:-1], pts[1:]):
+    for (x0, y0), (x1, y1) in itertools.pairwise(pts):
         if x0 <= x < x1:
             return y0 + (y1 - y0) * (x - x0) / (x1 - x0)
     return pts[-1][1]
@@ -271,7 +272,7 @@ def polyline_min(p: Polyline, q: Polyline) -> Polyline:
     xs = sorted({x for x, _ in p} | {x for x, _ in q})
     # add crossing points inside every elementary interval
     extra = []
-    for x0, x1 in zip(xs[:-1], xs[1:]):
+    for x0, x1 in itertools.pairwise(xs):
         if x1 <= x0:
             continue
         d0 = _poly_eval(p, x0, +1) - _poly_eval(q, x0, +1)
