@@ -5,6 +5,7 @@ import io
 import json
 import os
 import random
+import signal
 import subprocess
 import sys
 import time
@@ -187,3 +188,31 @@ def test_bad_option_via_cli_is_one_line_exit_2(tmp_path):
     assert r.returncode == 2
     assert r.stderr.count("\n") == 1 and "--iters=0" in r.stderr
     assert not (tmp_path / "x").exists()
+
+
+@pytest.mark.slow
+def test_sigint_stops_cleanly_after_saving(tmp_path):
+    from tuning.checkpoint import load_checkpoint
+
+    env = {**os.environ, "WMRJAX_NO_PROGRESS": "1"}
+    out = tmp_path / "int"
+    p = subprocess.Popen([sys.executable, "-m", "tuning.optimise", *KILL_ARGS, "--out", str(out)],
+                         cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         text=True)
+    deadline = time.time() + 300
+    while time.time() < deadline and p.poll() is None:
+        time.sleep(0.1)
+        try:
+            if load_checkpoint(out / "checkpoint.pkl")["iteration"] > 0:
+                break
+        except ValueError:
+            pass
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=300)
+    if p.returncode == 0:  # finished before the signal landed: nothing to check
+        pytest.skip("run finished before SIGINT")
+    assert p.returncode == 130, err
+    assert "--resume" in err
+    state = load_checkpoint(out / "checkpoint.pkl")
+    assert state["iteration"] >= 1
+    assert not (out / "gains.json").exists()
