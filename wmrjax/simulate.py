@@ -15,9 +15,7 @@ torque applied from that sample on) followed by the controller's signals (e.g. `
 from __future__ import annotations
 
 import csv
-import os
 import sys
-import tempfile
 from typing import Any
 
 from wmrjax.cli import OneLineParser, floats, run_cli
@@ -95,21 +93,16 @@ def make_controller_and_gains(args: Any) -> tuple[Any, Any]:
 
 
 def write_csv_atomic(path: str, header: list[str], rows: Any) -> None:
-    """Write a CSV through a temporary file, fsync and rename: never a half-written file."""
-    directory = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(dir=directory, prefix=".tmp-", suffix=".csv")
-    try:
-        with os.fdopen(fd, "w", newline="") as fh:
-            w = csv.writer(fh)
-            w.writerow(header)
-            w.writerows(rows)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    """Write a CSV atomically (see :func:`wmrjax.io.atomic_write_text`)."""
+    import io
+
+    from wmrjax.io import atomic_write_text
+
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    w.writerow(header)
+    w.writerows(rows)
+    atomic_write_text(path, buf.getvalue())
 
 
 def trajectory_table(traj: Any) -> tuple[list[str], Any]:
