@@ -155,8 +155,8 @@ def test_checkpointed_rollout_and_gradient_are_identical():
         return jnp.mean(tr.position_error**2) + jnp.mean(tr.torque**2), tr
 
     kp = jnp.array([25.0, 30.0])
-    (c0, t0), g0 = jax.value_and_grad(cost, has_aux=True)(kp, None)
-    (c1, t1), g1 = jax.value_and_grad(cost, has_aux=True)(kp, 20)
+    (_, t0), g0 = jax.value_and_grad(cost, has_aux=True)(kp, None)
+    (_, t1), g1 = jax.value_and_grad(cost, has_aux=True)(kp, 20)
     np.testing.assert_allclose(t0.state, t1.state, rtol=1e-12, atol=1e-15)
     np.testing.assert_allclose(g0, g1, rtol=1e-12)
     with pytest.raises(ValueError, match="checkpoint_every=7"):

@@ -94,7 +94,7 @@ def _fd_check(controller, gains, names, rel):
         for j in range(base.size):
             h = 1e-5 * max(1.0, abs(base.flat[j]))
 
-            def shifted(d, name=name, j=j):
+            def shifted(d, name=name, j=j, base=base):
                 v = base.copy()
                 v.flat[j] += d
                 return float(_cost(controller, gains.__class__(

@@ -9,12 +9,13 @@ placeholder objects as leaves, which a validating constructor must not look at.
 from __future__ import annotations
 
 import dataclasses
+import sys
 from typing import Any, TypeVar
 
-try:  # Python >= 3.11; it only informs type checkers
+if sys.version_info >= (3, 11):  # it only informs type checkers
     from typing import dataclass_transform
-except ImportError:  # pragma: no cover
-    def dataclass_transform(**kwargs: Any) -> Any:  # type: ignore[no-redef]
+else:  # pragma: no cover
+    def dataclass_transform(**kwargs: Any) -> Any:
         return lambda f: f
 
 import jax
