@@ -1,0 +1,450 @@
+# Cell sources of notebooks/03_gain_tuning.ipynb (percent format; run notebooks/_build.py).
+
+# %% [markdown]
+# # 03 · Tuning the gains by gradient descent through the simulator
+#
+# wmrjax is differentiable: a rollout is one `lax.scan`, so `jax.grad` of any cost of a
+# whole run (here a batch of noisy runs) with respect to the gains comes out exactly.
+# This notebook tunes the sliding-mode controller's surface gain `K_p` and reaching gain
+# `ρ` on the `paper` scenario:
+#
+# 1. the cost of `wmrjax.objective` (tracking, heading, chattering, effort, each
+#    normalised by its value at the default gains) on a vmapped grid over `(K_p, ρ)`;
+# 2. gradient descent (optax Adam) on the same cost, from the default gains;
+# 3. the trade-off between tracking error and chattering: a Pareto front over several
+#    chattering weights;
+# 4. a smaller FSMC example;
+# 5. the same as a command: `python -m tuning.optimise`.
+#
+# **Smooth laws.** The paper's sign law has zero gradient almost everywhere, so the heavy
+# parts use SMC with the `tanh` switching law (`tanh(s/φ)`, φ = 0.05 fixed), smooth
+# everywhere: the grid and the gradients are then of the same function. The CLI does the
+# same in its own way (it trains a smooth variant and reports the exact controller).
+# Gradients through the *smooth fuzzy engine* of FSMC are correct but currently slow to
+# compile (one to two minutes in reverse mode on a 2-core CPU, whatever the horizon; a
+# few tens of seconds in forward mode), so the FSMC part is kept tiny: a short horizon,
+# two gains, a forward-only grid with the exact engine, and gradient steps only in full
+# mode.
+#
+# *Stored without outputs*; `python notebooks/strip_outputs.py` strips them again.
+# `WMRJAX_QUICK=1` (the test suite) shrinks every size; outputs go to a temporary
+# directory.
+
+# %%
+# Every size of this notebook is set here. WMRJAX_QUICK=1: small sizes (the test suite).
+import os
+import tempfile
+from pathlib import Path
+
+QUICK = os.environ.get("WMRJAX_QUICK", "0") == "1"
+OUT = Path(os.environ.get("WMRJAX_NB_OUT") or tempfile.mkdtemp(prefix="wmrjax-nb03-"))
+DT = 1e-3                                   # RK4 step = control period, s
+T_TUNE = 5.0 if QUICK else 20.0             # horizon of every SMC run here, s
+N_TRAIN = 2 if QUICK else 8                 # realisations per cost evaluation
+N_TEST = 4 if QUICK else 32                 # held-out realisations (a multiple of N_TRAIN)
+GRID = 7 if QUICK else 15                   # grid points per gain
+KP_RANGE, RHO_RANGE = (1.0, 100.0), (0.02, 5.0)   # grid extent (inside the tuning bounds)
+GD_STEPS = 12 if QUICK else 60              # Adam steps at the default weights
+LR = 0.15                                   # Adam step, in units of the unconstrained gain
+CHATTER_WEIGHTS = (0.1, 0.5, 2.0) if QUICK else (0.02, 0.1, 0.25, 0.5, 1.0, 2.0, 4.0)
+PARETO_STEPS = 8 if QUICK else 40           # Adam steps per chattering weight
+T_FSMC = 2.0 if QUICK else 5.0              # horizon of the FSMC runs, s
+FSMC_GRID = 4 if QUICK else 8               # FSMC grid points per gain
+FSMC_GRAD_STEPS = 0 if QUICK else 6         # forward-mode steps through the smooth engine
+CLI_ARGS = (["--iters", "3", "--batch", "2", "--horizon", "2", "--heldout", "4",
+             "--grad-mode", "forward", "--no-plots"] if QUICK else      # fastest to compile
+            ["--iters", "30", "--batch", "8", "--horizon", "20", "--heldout", "32"])
+assert N_TEST % N_TRAIN == 0
+print(f"QUICK={QUICK}; outputs in {OUT}")
+
+# %%
+import csv
+import dataclasses
+import json
+import subprocess
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import matplotlib.pyplot as plt
+import numpy as np
+import optax
+from IPython.display import Image, Markdown, display
+
+import wmrjax as W
+from wmrjax import objective
+from wmrjax.controllers import FuzzySlidingModeController, SlidingModeController
+from wmrjax.ensemble import ensemble_rollout
+from wmrjax.gain_space import gain_space_for
+from wmrjax.scenarios import get_scenario
+
+plt.rcParams.update({"figure.dpi": 80, "axes.grid": True, "grid.alpha": 0.3})
+P = W.RobotParams()
+REF = W.paper_reference(P)
+PAPER = get_scenario("paper")
+CTRL = SlidingModeController(switch="tanh")
+TEMPLATE = CTRL.default_gains()
+SPACE = gain_space_for("smc", CTRL, names=("kp", "rho"))   # bounds [d/20, 20 d]
+WEIGHTS = objective.CostWeights()                          # the tuner's default weights
+TERMS = objective.TERMS
+train_keys = jax.random.split(jax.random.PRNGKey(1), N_TRAIN)
+test_keys = jax.random.split(jax.random.PRNGKey(2), N_TEST)   # never used for tuning
+print(SPACE)
+print(WEIGHTS)
+
+# %% [markdown]
+# ## 1. The cost and its landscape over `(K_p, ρ)`
+#
+# Per run, `objective.run_terms` gives the RMS position error (m), the RMS heading error
+# against the model's heading (rad), the chattering index (N m/s) and the RMS torque
+# (N m). The cost is `Σ w_t · term_t / n_t`, with `n_t` the batch mean of each term at the
+# default gains (so the cost is `Σ w_t` there: 1.7 with the default weights). The weights
+# enter below as a traced array, so changing them never recompiles; at the default
+# weights the formula is checked against `objective.run_cost`.
+#
+# `K_p` and `ρ` are set on both axes (X, Y) alike. The grid is one `vmap` over all grid
+# points of the batch of `N_TRAIN` rollouts: a single compiled call.
+
+# %%
+def smc_gains(kp, rho):
+    return dataclasses.replace(TEMPLATE, kp=jnp.full(2, kp), rho=jnp.full(2, rho))
+
+
+def batch_terms(gains, keys, t_final=T_TUNE, controller=CTRL):
+    """Mean of each raw term over the runs, and whether any run diverged."""
+    tr = ensemble_rollout(controller, gains, PAPER, keys, P, REF, t_final=t_final, dt=DT)
+    terms = objective.run_terms(tr)
+    return {k: jnp.mean(v) for k, v in terms.items()}, jnp.any(tr.diverged), (terms, tr.diverged)
+
+
+def cost_from(terms, diverged, w, norms):
+    """The cost of wmrjax.objective with traced weights w = (track, heading, chatter, effort)."""
+    c = sum(w[i] * terms[k] / norms[k] for i, k in enumerate(TERMS))
+    return jnp.where(diverged, WEIGHTS.penalty, c)
+
+
+W_DEFAULT = jnp.array([getattr(WEIGHTS, k) for k in TERMS])
+log_kp = np.linspace(*np.log10(KP_RANGE), GRID)
+log_rho = np.linspace(*np.log10(RHO_RANGE), GRID)
+LK, LR_ = np.meshgrid(log_kp, log_rho, indexing="ij")
+# every grid point, and the default gains as one more point: a single compiled call
+points_kp = jnp.asarray(np.append(LK.ravel(), np.log10(10.0)))
+points_rho = jnp.asarray(np.append(LR_.ravel(), np.log10(0.5)))
+grid_fn = jax.jit(jax.vmap(lambda lk, lr, k: batch_terms(smc_gains(10**lk, 10**lr), k)[:2],
+                           in_axes=(0, 0, None)))
+t0 = time.perf_counter()
+all_terms, all_div = jax.tree_util.tree_map(np.asarray, grid_fn(points_kp, points_rho,
+                                                                  train_keys))
+print(f"{GRID}x{GRID} grid + the default, x {N_TRAIN} runs of {T_TUNE:g} s: "
+      f"{time.perf_counter() - t0:.1f} s (with compilation), {all_div.sum()} points with a "
+      "diverged run")
+NORMS = {k: float(v[-1]) for k, v in all_terms.items()}
+grid_terms = {k: v[:-1].reshape(GRID, GRID) for k, v in all_terms.items()}
+grid_div = all_div[:-1].reshape(GRID, GRID)
+print("terms at the default gains (the normalisers):", NORMS)
+ours = cost_from({k: jnp.asarray(v) for k, v in all_terms.items()}, jnp.asarray(all_div),
+                 W_DEFAULT, NORMS)
+lib = objective.run_cost({k: jnp.asarray(v) for k, v in all_terms.items()},
+                         jnp.asarray(all_div), WEIGHTS, NORMS)
+print(f"cost at the default: {float(ours[-1]):.4f}; max |ours - objective.run_cost| over the "
+      f"grid: {float(jnp.max(jnp.abs(ours - lib))):.1e}")
+
+
+def grid_cost(w):
+    w = np.asarray(w)
+    c = sum(w[i] * grid_terms[k] / NORMS[k] for i, k in enumerate(TERMS))
+    return np.where(grid_div, WEIGHTS.penalty, c)
+
+
+def landscape(ax, Z, title, log=True, levels=20):
+    cs = ax.contourf(LK, LR_, np.log10(Z) if log else Z, levels=levels, cmap="viridis")
+    plt.colorbar(cs, ax=ax, label=("log10 " if log else "") + title)
+    ax.plot(np.log10(10.0), np.log10(0.5), "w*", ms=14, mec="k", label="default")
+    ax.set(xlabel="log10 K_p", ylabel="log10 ρ", title=title)
+
+
+fig, axes = plt.subplots(1, 3, figsize=(16, 4.2))
+landscape(axes[0], grid_cost(W_DEFAULT), "cost (default weights)")
+landscape(axes[1], 1e3 * grid_terms["track"], "RMS position error (mm)")
+landscape(axes[2], grid_terms["chatter"], "chattering index (N m/s)")
+plt.tight_layout()
+plt.show()
+
+# %% [markdown]
+# Tracking improves with both gains up to a point (a large `K_p` with a large `ρ` feeds
+# the measurement noise through), while the chattering index grows steadily with both:
+# the switching term `ρ tanh(s/φ)` passes the noisy `s` through at a gain of `ρ/φ`. The
+# default weights value chattering at half of tracking, so the cost prefers a smaller `ρ`
+# than the default 0.5.
+#
+# ## 2. Gradient descent
+#
+# The gains are written through the bounded log parametrisation of
+# `wmrjax.gain_space` (`g = exp(log lo + (log hi − log lo) σ(z))`, bounds `[d/20, 20 d]`):
+# every step of `z` is a relative change of the gain, and no step leaves the bounds.
+# `jax.value_and_grad` differentiates the batch cost through all `N_TRAIN` rollouts;
+# optax's Adam takes the steps.
+
+# %%
+def z_of(u):
+    """Unconstrained u = (u_kp, u_rho), the same on both axes -> the gain space's z."""
+    return {"kp": jnp.full(2, u[0]), "rho": jnp.full(2, u[1])}
+
+
+def loss(u, w, keys):
+    gains = SPACE.to_gains(z_of(u), TEMPLATE)
+    mean_terms, diverged, _ = batch_terms(gains, keys)
+    return cost_from(mean_terms, diverged, w, NORMS), mean_terms
+
+
+value_and_grad = jax.jit(jax.value_and_grad(loss, has_aux=True))
+z0 = SPACE.from_gains(TEMPLATE)
+u0 = jnp.array([z0["kp"][0], z0["rho"][0]])
+
+
+def gains_of(u):
+    g = SPACE.to_gains(z_of(jnp.asarray(u)), TEMPLATE)
+    return float(g.kp[0]), float(g.rho[0])
+
+
+def descend(w, steps, u=u0):
+    opt = optax.adam(LR)
+    state = opt.init(u)
+    path = [gains_of(u)]
+    costs = []
+    for _ in range(steps):
+        (c, _), g = value_and_grad(u, w, train_keys)
+        updates, state = opt.update(g, state)
+        u = optax.apply_updates(u, updates)
+        path.append(gains_of(u))
+        costs.append(float(c))
+    return u, np.array(path), costs
+
+
+t0 = time.perf_counter()
+(c0, _), g0 = value_and_grad(u0, W_DEFAULT, train_keys)
+print(f"first gradient (compile + run): {time.perf_counter() - t0:.1f} s; cost {float(c0):.4f}, "
+      f"d cost / d (u_kp, u_rho) = {np.asarray(g0)}")
+t0 = time.perf_counter()
+u_tuned, path, costs = descend(W_DEFAULT, GD_STEPS)
+print(f"{GD_STEPS} Adam steps: {time.perf_counter() - t0:.1f} s; training cost "
+      f"{costs[0]:.4f} -> {costs[-1]:.4f}; K_p {path[0, 0]:.3g} -> {path[-1, 0]:.3g}, "
+      f"rho {path[0, 1]:.3g} -> {path[-1, 1]:.3g}")
+
+fig, axes = plt.subplots(1, 2, figsize=(12, 4.2))
+landscape(axes[0], grid_cost(W_DEFAULT), "cost (default weights)")
+axes[0].plot(np.log10(path[:, 0]), np.log10(path[:, 1]), "r.-", label="Adam")
+axes[0].legend()
+axes[1].plot(costs, "o-")
+axes[1].set(xlabel="step", ylabel="training cost")
+plt.tight_layout()
+plt.show()
+
+# %% [markdown]
+# **Before and after, on held-out realisations.** The training batch is small, so the
+# tuned gains are checked on `N_TEST` realisations never used for tuning (evaluated in
+# batches of `N_TRAIN`, which reuses the compiled function). A cost below 1.7 is better
+# than the default; the normalisers come from the training batch, so the default's
+# held-out cost is only close to 1.7.
+
+# %%
+def heldout(u):
+    """Mean terms on the held-out keys, N_TRAIN at a time through the compiled gradient
+    function (its gradient is dropped): no new compilation."""
+    parts = [value_and_grad(u, W_DEFAULT, test_keys[i:i + N_TRAIN])[0][1]
+             for i in range(0, N_TEST, N_TRAIN)]
+    terms = {k: float(np.mean([p[k] for p in parts])) for k in TERMS}
+    terms["cost"] = float(cost_from(terms, False, W_DEFAULT, NORMS))
+    return terms
+
+
+kp_t, rho_t = gains_of(u_tuned)
+before, after = heldout(u0), heldout(u_tuned)
+units = {"track": "m", "heading": "rad", "chatter": "N m/s", "effort": "N m", "cost": ""}
+lines = ["| | default (K_p 10, ρ 0.5) | tuned (K_p %.3g, ρ %.3g) | ratio |" % (kp_t, rho_t),
+         "|---|---|---|---|"]
+for k in (*TERMS, "cost"):
+    lines.append(f"| {k} ({units[k]}) | {before[k]:.4g} | {after[k]:.4g} | "
+                 f"{after[k] / before[k]:.2f} |")
+display(Markdown("\n".join(lines)))
+
+# %% [markdown]
+# ## 3. How much chattering is worth: a Pareto front
+#
+# The chattering weight sets the exchange rate between tracking error and torque
+# activity. For each weight, Adam runs from the default gains (the same compiled gradient:
+# the weights are traced); the grid's `(tracking, chattering)` pairs, computed once in §1,
+# give the front of non-dominated gains to compare against.
+
+# %%
+front_pts = np.stack([grid_terms["track"].ravel(), grid_terms["chatter"].ravel()], 1)
+ok = ~grid_div.ravel()
+order = np.argsort(front_pts[:, 0])
+front, best = [], np.inf
+for i in order:
+    if ok[i] and front_pts[i, 1] < best:
+        front.append(i)
+        best = front_pts[i, 1]
+front = np.array(front)
+
+results = {}
+t0 = time.perf_counter()
+for wc in CHATTER_WEIGHTS:
+    w = W_DEFAULT.at[TERMS.index("chatter")].set(wc)
+    u_w, path_w, _ = descend(w, PARETO_STEPS)
+    (_, terms_w), _ = value_and_grad(u_w, w, train_keys)
+    results[wc] = (path_w[-1], {k: float(v) for k, v in terms_w.items()})
+print(f"{len(CHATTER_WEIGHTS)} weights x {PARETO_STEPS} steps: {time.perf_counter() - t0:.1f} s")
+
+fig, axes = plt.subplots(1, 2, figsize=(13, 4.5))
+ax = axes[0]
+ax.scatter(1e3 * front_pts[ok, 0], front_pts[ok, 1], s=8, c="0.7", label="grid points")
+ax.plot(1e3 * front_pts[front, 0], front_pts[front, 1], "k-", lw=1, label="grid's Pareto front")
+ax.plot(1e3 * NORMS["track"], NORMS["chatter"], "*", ms=14, c="gold", mec="k", label="default")
+cmap = plt.get_cmap("plasma")
+for i, (wc, (g, terms_w)) in enumerate(results.items()):
+    col = cmap(i / max(1, len(results) - 1))
+    ax.plot(1e3 * terms_w["track"], terms_w["chatter"], "o", c=col, ms=9, mec="k")
+    ax.annotate(f"w={wc:g}", (1e3 * terms_w["track"], terms_w["chatter"]),
+                textcoords="offset points", xytext=(6, 4), fontsize=8)
+    axes[1].plot(np.log10(g[0]), np.log10(g[1]), "o", c=col, ms=9, mec="k")
+    axes[1].annotate(f"w={wc:g}", (np.log10(g[0]), np.log10(g[1])), textcoords="offset points",
+                     xytext=(6, 4), fontsize=8)
+ax.set(xscale="log", yscale="log", xlabel="RMS position error (mm)",
+       ylabel="chattering index (N m/s)", title="training batch")
+ax.legend(fontsize=8)
+landscape(axes[1], grid_terms["chatter"], "chattering index (N m/s)")
+axes[1].set_title("tuned gains per chattering weight")
+plt.tight_layout()
+plt.show()
+
+# %% [markdown]
+# The Adam end points move along the grid's front, from the default: a small chattering
+# weight trades torque activity for tracking, a large one gives up tracking for a quiet
+# torque (with `PARETO_STEPS` steps they have not all converged, in quick mode least).
+# Nothing here picks the "right" weight; that is a design decision about the actuators,
+# and the front is what it is chosen from.
+#
+# ## 4. FSMC, small
+#
+# The FSMC's fuzzy output scale `K_f` and the normalisation `g_s` of `s` (both axes
+# alike) on a `T_FSMC`-second horizon. First a forward-only grid with the **exact**
+# engine, which compiles in seconds like any rollout. Then, in full mode only, a few
+# gradient steps through the **smooth** engine, with forward-mode derivatives
+# (`jax.jacfwd`: two parameters, so two tangents; for this engine it compiles about three
+# times faster than reverse mode, and still takes tens of seconds).
+
+# %%
+FSMC = FuzzySlidingModeController(engine="exact")
+F_TEMPLATE = FSMC.default_gains()
+F_SPACE = gain_space_for("fsmc", FSMC, names=("kf", "g_s"))
+
+
+def fsmc_gains(kf, g_s):
+    return dataclasses.replace(F_TEMPLATE, kf=jnp.full(2, kf), g_s=jnp.full(2, g_s))
+
+
+lkf = np.linspace(np.log10(0.1), np.log10(3.0), FSMC_GRID)
+lgs = np.linspace(np.log10(0.01), np.log10(0.5), FSMC_GRID)
+KF, GS = np.meshgrid(lkf, lgs, indexing="ij")
+t0 = time.perf_counter()
+f_all, f_div = jax.tree_util.tree_map(np.asarray, jax.jit(jax.vmap(
+    lambda a, b: batch_terms(fsmc_gains(10**a, 10**b), train_keys, T_FSMC, FSMC)[:2]))(
+    jnp.asarray(np.append(KF.ravel(), np.log10(0.6))),
+    jnp.asarray(np.append(GS.ravel(), np.log10(0.05)))))
+F_NORMS = {k: float(v[-1]) for k, v in f_all.items()}       # the default is the last point
+f_cost = sum(float(W_DEFAULT[i]) * f_all[k][:-1] / F_NORMS[k] for i, k in enumerate(TERMS))
+f_cost = np.where(f_div[:-1], WEIGHTS.penalty, f_cost).reshape(FSMC_GRID, FSMC_GRID)
+i_best = np.unravel_index(np.argmin(f_cost), f_cost.shape)
+print(f"FSMC grid {FSMC_GRID}x{FSMC_GRID}, exact engine: {time.perf_counter() - t0:.1f} s; "
+      f"best K_f {10 ** KF[i_best]:.3g}, g_s {10 ** GS[i_best]:.3g}, cost {f_cost[i_best]:.3f} "
+      f"(default K_f 0.6, g_s 0.05: cost {float(W_DEFAULT.sum()):.3f} by construction)")
+
+fig, ax = plt.subplots(figsize=(6, 4.2))
+cs = ax.contourf(KF, GS, f_cost, levels=15, cmap="viridis")
+plt.colorbar(cs, ax=ax, label="cost (default weights)")
+ax.plot(np.log10(0.6), np.log10(0.05), "w*", ms=14, mec="k", label="default")
+ax.plot(KF[i_best], GS[i_best], "rx", ms=12, mew=3, label="best grid point")
+ax.set(xlabel="log10 K_f", ylabel="log10 g_s", title=f"FSMC (exact engine), {T_FSMC:g} s runs")
+ax.legend()
+plt.show()
+
+# %%
+if FSMC_GRAD_STEPS > 0:
+    SMOOTH = FSMC.smooth()                              # engine="smooth", for gradients
+
+    def f_loss(u):
+        gains = F_SPACE.to_gains({"kf": jnp.full(2, u[0]), "g_s": jnp.full(2, u[1])},
+                                 F_TEMPLATE)
+        mean_terms, diverged, _ = batch_terms(gains, train_keys, T_FSMC, SMOOTH)
+        return cost_from(mean_terms, diverged, W_DEFAULT, F_NORMS)
+
+    f_grad = jax.jit(jax.jacfwd(f_loss))
+    f_value = jax.jit(f_loss)
+    fz = F_SPACE.from_gains(F_TEMPLATE)
+    u = jnp.array([fz["kf"][0], fz["g_s"][0]])
+    t0 = time.perf_counter()
+    jax.block_until_ready(f_grad(u))
+    print(f"forward-mode gradient through the smooth engine: {time.perf_counter() - t0:.0f} s "
+          "to compile and run once")
+    opt = optax.adam(LR)
+    state = opt.init(u)
+    for step in range(FSMC_GRAD_STEPS):
+        updates, state = opt.update(f_grad(u), state)
+        u = optax.apply_updates(u, updates)
+        g = F_SPACE.to_gains({"kf": jnp.full(2, u[0]), "g_s": jnp.full(2, u[1])}, F_TEMPLATE)
+        print(f"step {step + 1}: K_f {float(g.kf[0]):.3g}, g_s {float(g.g_s[0]):.3g}, "
+              f"smooth-engine cost {float(f_value(u)):.4f}")
+else:
+    print("FSMC gradient steps are skipped in quick mode (compiling the smooth engine's "
+          "derivative takes tens of seconds); run without WMRJAX_QUICK=1 to see them.")
+
+# %% [markdown]
+# ## 5. The command line: `python -m tuning.optimise`
+#
+# The tuner does this at scale: a fresh batch of realisations each iteration, all four
+# SMC gains per axis (`K_p, K_i, K_d, ρ`), the sign law's smooth `tanh(s/T)` surrogate
+# with an annealed temperature `T` for training, reverse-mode gradients with
+# `jax.checkpoint` over scan segments (memory O(√N) in the horizon), and before/after
+# metrics of the **exact** controller on held-out realisations. It writes `gains.json`
+# (which `python -m tuning.montecarlo --gains` reads, notebook 04), `history.csv`,
+# `heldout.csv` and figures. The call below is tiny in quick mode (three iterations of
+# two 2-second runs, forward-mode gradients, no figures: the fastest to compile); it is
+# the shape of a real run, not a real tuning.
+
+# %%
+cmd = [sys.executable, "-m", "tuning.optimise", "--ctrl", "smc", *CLI_ARGS,
+       "--out", str(OUT / "optimise"), "--overwrite"]
+print(" ".join(cmd[1:]))
+t0 = time.perf_counter()
+proc = subprocess.run(cmd, capture_output=True, text=True, check=True,
+                      env=dict(os.environ, WMRJAX_NO_PROGRESS="1"))
+print(proc.stdout[-1200:])
+print(f"({time.perf_counter() - t0:.0f} s)")
+result = json.loads((OUT / "optimise" / "gains.json").read_text())
+print("tuned gains:", json.dumps(result["controllers"]["smc"]["gains"]))
+with open(OUT / "optimise" / "history.csv", newline="") as fh:
+    hist = list(csv.DictReader(fh))
+it = [int(h["iteration"]) for h in hist]
+fig, axes = plt.subplots(1, 2, figsize=(12, 3.6))
+axes[0].plot(it, [float(h["loss"]) for h in hist], "o-")
+axes[0].set(xlabel="iteration", ylabel="training cost (smooth surrogate)",
+            title="tuning.optimise: history.csv")
+for g in ("kp", "ki", "kd", "rho"):
+    for ax_name, ls in (("X", "-"), ("Y", "--")):
+        axes[1].plot(it, [float(h[f"{g}_{ax_name}"]) for h in hist], ls, label=f"{g} {ax_name}")
+axes[1].set(xlabel="iteration", ylabel="gain", yscale="log", title="gains per iteration")
+axes[1].legend(ncol=4, fontsize=7)
+plt.tight_layout()
+plt.show()
+if (OUT / "optimise" / "before_after.png").exists():     # not written with --no-plots
+    display(Image(filename=str(OUT / "optimise" / "before_after.png"), width=900))
+
+# %% [markdown]
+# Each iteration of the tuner sees a fresh batch of realisations at a lower temperature
+# of the smooth surrogate, so its training cost is noisy from one iteration to the next
+# (and three iterations say nothing); the held-out "before -> after" lines the CLI prints,
+# with the exact sign-law controller on realisations never trained on, are the measure.
+# A real run is `python -m tuning.optimise --ctrl smc --out runs/smc` (40 iterations of
+# 16 runs of 40 s); its `gains.json` is what notebook 04 evaluates over a large ensemble.
