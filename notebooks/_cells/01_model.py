@@ -153,8 +153,11 @@ plt.show()
 # column is `a n`, right; its first column `(sin ψ, cos ψ)` is `f` with the sign of one
 # entry flipped, and it makes the determinant `a (cos²ψ − sin²ψ) = a cos 2ψ`, which
 # vanishes at ψ = 45°. There the map `(v, ω) → (Ẋ, Ẏ)` would be singular and some CoM
-# velocities unreachable, while for the real robot (`a ≠ 0`) every CoM velocity comes from
-# exactly one `(v, ω)`; that is what makes a Cartesian CoM model possible at all. (Eq. 2, `ω = ψ̇/a`, is a typo too: eq. 1's own last row
+# velocities unreachable, while for the real robot (`a ≠ 0`) every CoM velocity comes
+# from exactly one `(v, ω)`; that is what makes a Cartesian CoM model possible at all.
+# The argument does not depend on the heading convention: in any convention a rigid
+# body's matrix is `[f, a n]` with `f`, `n` perpendicular unit vectors, and its
+# determinant is `±a`, a constant. (Eq. 2, `ω = ψ̇/a`, is a typo too: eq. 1's own last row
 # says `ψ̇ = ω`.) Below, autodiff differentiates `q = o + a f(θ)` to get the rigid-body
 # matrix, and the library's inverse map `quasi_velocities` and its slip check
 # `axle_lateral_velocity` are checked on random states.
@@ -381,7 +384,8 @@ s = jnp.linspace(-1.2, 1.2, 121)
 S, DS = jnp.meshgrid(s, s, indexing="ij")
 U = engine(S, DS)
 U_smooth = engine.smooth(S, DS, temperature=0.05)
-print(f"u_f(-s, -sdot) = -u_f(s, sdot): max error {float(jnp.max(jnp.abs(U + U[::-1, ::-1]))):.1e}; "
+odd_err = float(jnp.max(jnp.abs(U + U[::-1, ::-1])))
+print(f"u_f(-s, -sdot) = -u_f(s, sdot): max error {odd_err:.1e}; "
       f"u_f range [{float(U.min()):.4f}, {float(U.max()):.4f}] (8/9 = {8 / 9:.4f}); "
       f"u_f(s < 0, sdot = 0) > 0: {bool(jnp.all(U[:60, 60] > 0))}")
 print(f"smooth engine at temperature 0.05: max |smooth - exact| = "
@@ -504,7 +508,8 @@ straight = first(open_loop((tau, tau), rest), n_t)
 v_s, om_s = D.quasi_velocities(P0, straight.state[:, 2], straight.state[:, 3:5])
 print(f"1. equal torques: max |X| = {float(jnp.max(jnp.abs(straight.state[:, 0]))):.1e} m, "
       f"max |theta| = {float(jnp.max(jnp.abs(straight.state[:, 2]))):.1e} rad, "
-      f"max |v - 2 tau t/(R m_v)| = {float(jnp.max(jnp.abs(v_s - 2 * tau * straight.t / (P.R * m_v)))):.1e} m/s")
+      f"max |v - 2 tau t/(R m_v)| = "
+      f"{float(jnp.max(jnp.abs(v_s - 2 * tau * straight.t / (P.R * m_v)))):.1e} m/s")
 
 spin = first(open_loop((tau, -tau), rest), n_t)
 v_o, om_o = (np.asarray(x) for x in D.quasi_velocities(P0, spin.state[:, 2], spin.state[:, 3:5]))
@@ -558,5 +563,5 @@ plt.show()
 # %% [markdown]
 # All three behave as the closed forms say, to the accuracy of RK4 at a 1 ms step.
 # The second is the one that surprises: with the CoM ahead of the axle, turning on the
-# spot is impossible without a forward drift, and the paper's controllers, which command
-# the CoM, never ask for it. Notebook 02 runs those controllers on the paper's reference.
+# spot is impossible without a forward drift. Notebook 02 runs the paper's controllers on
+# its reference.

@@ -79,7 +79,7 @@ CONTROLLERS = {   # name -> (controller, default gains); the paper's choices
 LABEL = {"fl": "FL", "smc": "SMC (sign)", "fsmc": "FSMC"}
 STYLE = {"fl": dict(color="tab:blue"), "smc": dict(color="tab:orange", ls=":"),
          "fsmc": dict(color="tab:green")}
-for name, (c, g) in CONTROLLERS.items():
+for name, (_, g) in CONTROLLERS.items():
     print(f"{name}: {g}")
 
 
@@ -130,7 +130,7 @@ plt.show()
 fig, axes = plt.subplots(3, 2, figsize=(12, 7), sharex=True)
 for i, (n, tr) in enumerate(nominal_traj.items()):
     e = tr.reference.q - tr.state[:, :2]
-    for j, axis in enumerate("XY"):
+    for j in range(2):
         axes[i, j].plot(t, 1e6 * e[:, j], lw=0.8, color=STYLE[n]["color"])
         axes[i, j].set(ylabel=f"{LABEL[n]}: µm")
 axes[0, 0].set_title("Fig. 6: X_d − X")
@@ -145,7 +145,7 @@ plt.show()
 # top of each other. The errors differ by orders of magnitude, and not in the paper's
 # order. FL's PD law leaves the small error that the zero-order hold causes (the torque
 # is held for 1 ms while the reference keeps accelerating), a fraction of a micrometre.
-# FSMC removes most of that error with its integral term. SMC's sign law switches the
+# FSMC removes most of that error with its integral term and fuzzy feedback. SMC's sign law switches the
 # reaching term `±ρ` every sample; its error is a ripple well below a micrometre with
 # bursts of tens of micrometres at the start and where its switching pattern changes
 # (near t = 12.7 s, also visible in the torque below). The paper has FL tracking best
@@ -310,9 +310,9 @@ plt.show()
 # %% [markdown]
 # **What the uncertain case shows.** FL's error now grows to the order of a millimetre,
 # several times that of SMC and FSMC (claim C4): FL has no integral action, so the
-# constant parts of the model error (chiefly the wheel friction, whose mismatch grows with
-# speed; notebook 04 finds it) and of the disturbance leave an error that the PID surface
-# of SMC and FSMC integrates away. SMC and FSMC stay at a fraction of a millimetre in
+# slowly varying parts of the model error (chiefly the wheel friction, whose mismatch
+# grows with the speed; notebook 04 predicts every FL run's error from them) and of the
+# disturbance leave an error that the PID surface of SMC and FSMC integrates away. SMC and FSMC stay at a fraction of a millimetre in
 # every run (C5). The heading errors (a few mrad for all three) are not the controllers'
 # doing: a robot whose CoM offset `a` differs from the nominal one settles at a different
 # heading on the same path (`δ*` depends on `a`, notebook 01), and the model heading is
@@ -347,8 +347,8 @@ print("verdicts:", ", ".join(f"{k} {'holds' if v else 'does not hold'}"
 #   grows much more than the sliding-mode controllers' (C4), which stay robust (C5). The
 #   reason is the one the paper gives, uncertainty the FL design does not reject, but
 #   the mechanism is specific: FL lacks the integral action of the PID surface.
-# * *Disagree*: on the nominal plant FL is not the most accurate (C2): FSMC's integral
-#   term beats it, and both are sub-micrometre, far below anything a plot shows. FL does
+# * *Disagree*: on the nominal plant FL is not the most accurate (C2): FSMC's PID
+#   surface beats it, and both are sub-micrometre, far below anything a plot shows. FL does
 #   not use larger torques (C3, C7): with the paper's own switching law the SMC torque
 #   is a square wave, and mapping the reaching term through the model (the correct
 #   eq. 25, notebook 01) makes its amplitude `|M̂| ρ / K_d`. The paper's torque figures
@@ -371,7 +371,8 @@ print("verdicts:", ", ".join(f"{k} {'holds' if v else 'does not hold'}"
 # The command-line tool does all of the above and writes the figures (`fig05_paths.png`
 # … `fig14_torque_right.png`), `summary.json`, `runs.csv` and the claims table
 # (`claims.md`). It uses the same keys, so its verdicts match the ones above for the same
-# `--n`. It takes a few minutes at `--n 200`, so it runs here only in full mode.
+# `--n`. It takes about a minute at `--n 200` (float64), so it runs here only in full
+# mode.
 
 # %%
 cmd = [sys.executable, "-m", "tuning.reproduce", "--out", str(OUT / "reproduce"), "--n",

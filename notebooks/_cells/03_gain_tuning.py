@@ -20,11 +20,13 @@
 # parts use SMC with the `tanh` switching law (`tanh(s/φ)`, φ = 0.05 fixed), smooth
 # everywhere: the grid and the gradients are then of the same function. The CLI does the
 # same in its own way (it trains a smooth variant and reports the exact controller).
-# Gradients through the *smooth fuzzy engine* of FSMC are correct but currently slow to
-# compile (one to two minutes in reverse mode on a 2-core CPU, whatever the horizon; a
-# few tens of seconds in forward mode), so the FSMC part is kept tiny: a short horizon,
-# two gains, a forward-only grid with the exact engine, and gradient steps only in full
-# mode.
+# Gradients through the *smooth fuzzy engine* of FSMC are the most expensive to compile:
+# an earlier version of the engine took one to two minutes for a reverse-mode gradient on
+# this 2-core CPU; with the engine's hand-written derivatives it is now about ten seconds
+# in either mode (forward mode is timed below), still the slowest compile here, and
+# independent of the horizon. So
+# the FSMC part is kept small: a short horizon, two gains, a forward-only grid with the
+# exact engine, and a few gradient steps through the smooth one.
 #
 # *Stored without outputs*; `python notebooks/strip_outputs.py` strips them again.
 # `WMRJAX_QUICK=1` (the test suite) shrinks every size; outputs go to a temporary
@@ -50,7 +52,7 @@ CHATTER_WEIGHTS = (0.1, 0.5, 2.0) if QUICK else (0.02, 0.1, 0.25, 0.5, 1.0, 2.0,
 PARETO_STEPS = 8 if QUICK else 40           # Adam steps per chattering weight
 T_FSMC = 2.0 if QUICK else 5.0              # horizon of the FSMC runs, s
 FSMC_GRID = 4 if QUICK else 8               # FSMC grid points per gain
-FSMC_GRAD_STEPS = 0 if QUICK else 6         # forward-mode steps through the smooth engine
+FSMC_GRAD_STEPS = 2 if QUICK else 6         # forward-mode steps through the smooth engine
 CLI_ARGS = (["--iters", "3", "--batch", "2", "--horizon", "2", "--heldout", "4",
              "--grad-mode", "forward", "--no-plots"] if QUICK else      # fastest to compile
             ["--iters", "30", "--batch", "8", "--horizon", "20", "--heldout", "32"])
@@ -262,7 +264,7 @@ def heldout(u):
 kp_t, rho_t = gains_of(u_tuned)
 before, after = heldout(u0), heldout(u_tuned)
 units = {"track": "m", "heading": "rad", "chatter": "N m/s", "effort": "N m", "cost": ""}
-lines = ["| | default (K_p 10, ρ 0.5) | tuned (K_p %.3g, ρ %.3g) | ratio |" % (kp_t, rho_t),
+lines = [f"| | default (K_p 10, ρ 0.5) | tuned (K_p {kp_t:.3g}, ρ {rho_t:.3g}) | ratio |",
          "|---|---|---|---|"]
 for k in (*TERMS, "cost"):
     lines.append(f"| {k} ({units[k]}) | {before[k]:.4g} | {after[k]:.4g} | "
@@ -330,10 +332,10 @@ plt.show()
 #
 # The FSMC's fuzzy output scale `K_f` and the normalisation `g_s` of `s` (both axes
 # alike) on a `T_FSMC`-second horizon. First a forward-only grid with the **exact**
-# engine, which compiles in seconds like any rollout. Then, in full mode only, a few
-# gradient steps through the **smooth** engine, with forward-mode derivatives
-# (`jax.jacfwd`: two parameters, so two tangents; for this engine it compiles about three
-# times faster than reverse mode, and still takes tens of seconds).
+# engine, which compiles in seconds like any rollout. Then a few gradient steps through
+# the **smooth** engine (`FSMC.smooth()`, the differentiable surrogate the tuner trains
+# with), with forward-mode derivatives: `jax.jacfwd` with two parameters carries two
+# tangents, cheaper here than reverse mode's stored residuals.
 
 # %%
 FSMC = FuzzySlidingModeController(engine="exact")
@@ -371,34 +373,32 @@ ax.legend()
 plt.show()
 
 # %%
-if FSMC_GRAD_STEPS > 0:
-    SMOOTH = FSMC.smooth()                              # engine="smooth", for gradients
+SMOOTH = FSMC.smooth()                                  # engine="smooth", for gradients
 
-    def f_loss(u):
-        gains = F_SPACE.to_gains({"kf": jnp.full(2, u[0]), "g_s": jnp.full(2, u[1])},
-                                 F_TEMPLATE)
-        mean_terms, diverged, _ = batch_terms(gains, train_keys, T_FSMC, SMOOTH)
-        return cost_from(mean_terms, diverged, W_DEFAULT, F_NORMS)
 
-    f_grad = jax.jit(jax.jacfwd(f_loss))
-    f_value = jax.jit(f_loss)
-    fz = F_SPACE.from_gains(F_TEMPLATE)
-    u = jnp.array([fz["kf"][0], fz["g_s"][0]])
-    t0 = time.perf_counter()
-    jax.block_until_ready(f_grad(u))
-    print(f"forward-mode gradient through the smooth engine: {time.perf_counter() - t0:.0f} s "
-          "to compile and run once")
-    opt = optax.adam(LR)
-    state = opt.init(u)
-    for step in range(FSMC_GRAD_STEPS):
-        updates, state = opt.update(f_grad(u), state)
-        u = optax.apply_updates(u, updates)
-        g = F_SPACE.to_gains({"kf": jnp.full(2, u[0]), "g_s": jnp.full(2, u[1])}, F_TEMPLATE)
-        print(f"step {step + 1}: K_f {float(g.kf[0]):.3g}, g_s {float(g.g_s[0]):.3g}, "
-              f"smooth-engine cost {float(f_value(u)):.4f}")
-else:
-    print("FSMC gradient steps are skipped in quick mode (compiling the smooth engine's "
-          "derivative takes tens of seconds); run without WMRJAX_QUICK=1 to see them.")
+def f_loss(u):
+    gains = F_SPACE.to_gains({"kf": jnp.full(2, u[0]), "g_s": jnp.full(2, u[1])}, F_TEMPLATE)
+    mean_terms, diverged, _ = batch_terms(gains, train_keys, T_FSMC, SMOOTH)
+    cost = cost_from(mean_terms, diverged, W_DEFAULT, F_NORMS)
+    return cost, cost
+
+
+f_grad = jax.jit(jax.jacfwd(f_loss, has_aux=True))       # -> (gradient, cost)
+fz = F_SPACE.from_gains(F_TEMPLATE)
+u = jnp.array([fz["kf"][0], fz["g_s"][0]])
+t0 = time.perf_counter()
+jax.block_until_ready(f_grad(u))
+print(f"forward-mode gradient through the smooth engine: {time.perf_counter() - t0:.1f} s to "
+      "compile and run once")
+opt = optax.adam(LR)
+state = opt.init(u)
+for step in range(FSMC_GRAD_STEPS + 1):
+    grad, cost = f_grad(u)
+    g = F_SPACE.to_gains({"kf": jnp.full(2, u[0]), "g_s": jnp.full(2, u[1])}, F_TEMPLATE)
+    print(f"after {step} steps: K_f {float(g.kf[0]):.3g}, g_s {float(g.g_s[0]):.3g}, "
+          f"smooth-engine cost {float(cost):.4f}")
+    updates, state = opt.update(grad, state)
+    u = optax.apply_updates(u, updates)
 
 # %% [markdown]
 # ## 5. The command line: `python -m tuning.optimise`
@@ -447,4 +447,5 @@ if (OUT / "optimise" / "before_after.png").exists():     # not written with --no
 # (and three iterations say nothing); the held-out "before -> after" lines the CLI prints,
 # with the exact sign-law controller on realisations never trained on, are the measure.
 # A real run is `python -m tuning.optimise --ctrl smc --out runs/smc` (40 iterations of
-# 16 runs of 40 s); its `gains.json` is what notebook 04 evaluates over a large ensemble.
+# 16 runs of 40 s); notebook 04 evaluates its `gains.json` over a large ensemble when
+# `WMRJAX_GAINS` names it.

@@ -13,8 +13,8 @@
 #    noise);
 # 2. the distributions of error, heading error, torque and chattering;
 # 3. the causes: rank correlations of each run's metrics with its drawn parameters and
-#    disturbance, and a decomposition of the worst FL run's error into the model errors
-#    that drive it;
+#    disturbance, and a prediction of every FL run's error from the model errors that
+#    drive it;
 # 4. tuned gains against the defaults, run by run, with `python -m tuning.montecarlo
 #    --gains`.
 #
@@ -133,7 +133,7 @@ for n, (_, g) in CONTROLLERS.items():
 # %%
 # log axes: label the minor ticks at 2 and 5 (times a power of ten) only
 LABEL_2_5 = plt.FuncFormatter(
-    lambda x, _: f"{x:.2g}" if round(x / 10 ** np.floor(np.log10(x))) in (2, 5) else "")
+    lambda x, _: f"{x:g}" if round(x / 10 ** np.floor(np.log10(x))) in (2, 5) else "")
 show = {"rms_pos_settled": ("RMS |e|, t ≥ 5 s", "mm", 1e3),
         "max_pos_settled": ("max |e|, t ≥ 5 s", "mm", 1e3),
         "rms_heading_model": ("RMS heading error (model)", "mrad", 1e3),
@@ -431,7 +431,8 @@ for k in ("rms_pos_settled", "max_pos_settled", "rms_heading_model", "peak_torqu
           "chattering_index"):
     title, unit, scale = show[k]
     rows[f"{title} ({unit})"] = {
-        "default median": scale * np.median(default[k]), "tuned median": scale * np.median(tuned[k]),
+        "default median": scale * np.median(default[k]),
+        "tuned median": scale * np.median(tuned[k]),
         "default worst": scale * default[k].max(), "tuned worst": scale * tuned[k].max(),
         "runs where tuned is lower": f"{np.mean(tuned[k] < default[k]):.0%}"}
 print(f"{LABEL[entry_name]}: default vs tuned gains on the same {N_RUNS} realisations")
