@@ -498,6 +498,20 @@ def machine_info() -> dict[str, Any]:
 
 
 # -------------------------------------------------------------------------- figures
+def log_histogram(results: Mapping[str, Any], key: str,
+                  bins: int) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """Per controller, the positive finite values of metric ``key`` over non-diverged runs,
+    and ``bins`` log-spaced edges covering them all (for error histograms)."""
+    vals = {}
+    for name, res in results.items():
+        ok = ~np.asarray(res.metrics["diverged"], dtype=bool)
+        v = np.asarray(res.metrics[key], dtype=float)[ok]
+        vals[name] = v[np.isfinite(v) & (v > 0)]
+    allv = np.concatenate([v for v in vals.values() if v.size] or [np.array([1e-6, 1.0])])
+    edges = np.logspace(np.log10(allv.min()) - 0.05, np.log10(allv.max()) + 0.05, bins)
+    return vals, edges
+
+
 def _psd(x: np.ndarray, fs: float) -> tuple[np.ndarray, np.ndarray]:
     """One-sided Hann-windowed periodogram of each row of ``x`` (mean removed), units²/Hz."""
     x = np.asarray(x, dtype=np.float64)
@@ -583,13 +597,7 @@ def make_figures(out: Path, trajs: Mapping[str, Any], results: Mapping[str, Ense
     fig, ax = plt.subplots(1, 2, figsize=(11, 4.2))
     for k, (key, label) in enumerate((("rms_pos_settled", "RMS |q_d - q| after settling [m]"),
                                       ("max_pos", "max |q_d - q| over the run [m]"))):
-        vals = {}
-        for name, res in results.items():
-            ok = ~np.asarray(res.metrics["diverged"], dtype=bool)
-            v = np.asarray(res.metrics[key], dtype=float)[ok]
-            vals[name] = v[np.isfinite(v) & (v > 0)]
-        allv = np.concatenate([v for v in vals.values() if v.size] or [np.array([1e-6, 1.0])])
-        edges = np.logspace(np.log10(allv.min()) - 0.05, np.log10(allv.max()) + 0.05, 50)
+        vals, edges = log_histogram(results, key, 50)
         for j, (name, v) in enumerate(vals.items()):
             nd = int(np.sum(results[name].metrics["diverged"]))
             ax[k].hist(v, bins=edges, histtype="step", lw=1.5, color=colors.get(name, f"C{j}"),

@@ -49,6 +49,7 @@ from tuning.montecarlo import (
     controller_options,
     ensemble_metrics,
     format_table,
+    log_histogram,
     machine_info,
     make_keys,
     resolve_controllers,
@@ -257,13 +258,7 @@ def figure_hist(out: Path, results: dict[str, EnsembleResult]) -> str:
     for a, (key, label) in zip(ax, (("rms_pos_settled", "RMS |q_d - q|, t >= 5 s [m]"),
                                     ("rms_heading_model", "RMS θ_model - θ [rad]"),
                                     ("rms_torque_R", "RMS T_R [N m]"))):
-        vals = {}
-        for c, res in results.items():
-            ok = ~np.asarray(res.metrics["diverged"], dtype=bool)
-            v = np.asarray(res.metrics[key], dtype=float)[ok]
-            vals[c] = v[np.isfinite(v) & (v > 0)]
-        allv = np.concatenate([v for v in vals.values() if v.size] or [np.array([1e-6, 1.0])])
-        edges = np.logspace(np.log10(allv.min()) - 0.05, np.log10(allv.max()) + 0.05, 40)
+        vals, edges = log_histogram(results, key, 40)
         for c, v in vals.items():
             nd = int(np.sum(results[c].metrics["diverged"]))
             a.hist(v, bins=edges, histtype="step", lw=1.5, color=STYLE[c]["color"],
