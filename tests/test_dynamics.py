@@ -34,6 +34,17 @@ def test_mass_matrix_and_velocity_terms_equal_paper(random_states):
                                    atol=1e-10 * max(1.0, np.abs(V).max()))
 
 
+def test_mass_matrix_times_equals_the_paper_matrix_product(random_states):
+    """The elementwise product the controllers use equals the paper's M (eqs. 5-8) @ v,
+    also for drawn (non-nominal) parameters and batched angles."""
+    p = W.RobotParams(M=12.3, Iz=0.71, Iw=0.013, R=0.09, l=0.27, a=0.21)
+    for params in (P0, p):
+        th, v = random_states[:, 2], random_states[:, 3:5]
+        got = np.asarray(D.mass_matrix_times(params, jnp.asarray(th), jnp.asarray(v)))
+        want = np.stack([paper_M(*_tuple(params), t) @ vi for t, vi in zip(th, v)])
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
+
+
 def test_det_mass_matrix_is_constant():
     th = jnp.linspace(-4, 4, 33)
     det = jnp.linalg.det(D.mass_matrix(P0, th))

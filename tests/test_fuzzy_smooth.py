@@ -112,6 +112,33 @@ def test_gradient_matches_central_differences():
             np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6, atol=1e-6)
 
 
+def test_gradient_under_vmap_equals_per_point_gradients():
+    """The custom batching rule of the smooth engine's partials (the batch folded into the
+    point axis) gives the same derivatives as differentiating point by point, in reverse
+    and forward mode, with the temperature shared, per member, or not differentiated."""
+    rng = np.random.default_rng(11)
+    pts = rng.uniform(-1.3, 1.3, (24, 2))
+    s, d = jnp.asarray(pts[:, 0]), jnp.asarray(pts[:, 1])
+
+    def scalar(si, di, t):
+        return PAPER.smooth(si, di, temperature=t)
+
+    loop = np.array([[float(g) for g in jax.grad(scalar, argnums=(0, 1, 2))(a, b, 0.05)]
+                     for a, b in zip(s, d)])
+    rev = jax.vmap(jax.grad(scalar, argnums=(0, 1, 2)), in_axes=(0, 0, None))(s, d, 0.05)
+    fwd = jax.vmap(jax.jacfwd(scalar, argnums=(0, 1, 2)), in_axes=(0, 0, None))(s, d, 0.05)
+    per_member_tau = jax.vmap(jax.grad(scalar, argnums=(0, 1, 2)))(s, d, jnp.full(24, 0.05))
+    xy_only = jax.vmap(jax.grad(scalar, argnums=(0, 1)), in_axes=(0, 0, None))(s, d, 0.05)
+    for got in (rev, fwd, per_member_tau):
+        np.testing.assert_allclose(np.stack(got, -1), loop, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(np.stack(xy_only, -1), loop[:, :2], rtol=1e-12, atol=1e-12)
+    # nested vmap (e.g. an ensemble inside a population) folds both batch axes
+    nested = jax.vmap(jax.vmap(jax.grad(scalar, argnums=(0, 1)), in_axes=(0, 0, None)),
+                      in_axes=(0, 0, None))(s.reshape(4, 6), d.reshape(4, 6), 0.05)
+    np.testing.assert_allclose(np.stack(nested, -1).reshape(24, 2), loop[:, :2], rtol=1e-12,
+                               atol=1e-12)
+
+
 def test_traced_temperature_does_not_recompile():
     traces = []
 

@@ -48,6 +48,7 @@ __all__ = [
     "heading_rate",
     "kinetic_energy",
     "mass_matrix",
+    "mass_matrix_times",
     "quasi_velocities",
     "state_derivative",
     "velocity_terms",
@@ -103,6 +104,20 @@ def mass_matrix(params: RobotParams, theta: Array) -> Array:
     row_r = jnp.stack([-K * c - P * s, -K * s + P * c], -1)
     row_l = jnp.stack([K * c - P * s, K * s + P * c], -1)
     return jnp.stack([row_r, row_l], -2)
+
+
+def mass_matrix_times(params: RobotParams, theta: Array, qddot: Array) -> Array:
+    """``M(theta) @ qddot`` (N m, shape (..., 2)) from the compact form, without forming M:
+    ``(P f.qddot + K n.qddot, P f.qddot - K n.qddot)``.
+
+    Elementwise on purpose: under ``vmap`` a batched 2x2 matrix-vector ``dot`` is a slow
+    library call on CPU that also stops XLA from fusing the controller into one loop.
+    """
+    P, K, _ = _coefficients(params)
+    c, s = jnp.cos(theta), jnp.sin(theta)
+    a_f = -qddot[..., 0] * s + qddot[..., 1] * c
+    a_n = -qddot[..., 0] * c - qddot[..., 1] * s
+    return jnp.stack([P * a_f + K * a_n, P * a_f - K * a_n], -1)
 
 
 def velocity_terms(params: RobotParams, theta: Array, qdot: Array) -> Array:

@@ -26,7 +26,7 @@ from typing import Any, ClassVar
 import jax.numpy as jnp
 import numpy as np
 
-from wmrjax.dynamics import friction_torque, mass_matrix, velocity_terms
+from wmrjax.dynamics import friction_torque, mass_matrix_times, velocity_terms
 from wmrjax.pytree import is_concrete
 
 __all__ = ["Controller", "check_gains", "computed_torque", "tracking_errors"]
@@ -70,10 +70,8 @@ def computed_torque(nominal: Any, meas: Array, qdd_cmd: Array) -> Array:
     Makes the nominal plant's CoM acceleration equal ``qdd_cmd`` (m/s^2, shape (2,)).
     """
     theta, qdot = meas[2], meas[3:5]
-    M = mass_matrix(nominal, theta)
-    return M @ qdd_cmd + velocity_terms(nominal, theta, qdot) + friction_torque(
-        nominal, theta, qdot
-    )
+    return (mass_matrix_times(nominal, theta, qdd_cmd) + velocity_terms(nominal, theta, qdot)
+            + friction_torque(nominal, theta, qdot))
 
 
 def check_gains(gains: Any, owner: str, strictly_positive: tuple[str, ...],

@@ -275,15 +275,70 @@ def _smooth_flat(engine: MamdaniEngine, quad_cells: int, tau: Array, *xs: Array)
     return stacked_output(engine, list(xs), SmoothOps(tau, xs[0].dtype), quad_cells)
 
 
-@_smooth_flat.defjvp
 def _smooth_flat_jvp(engine: MamdaniEngine, quad_cells: int, primals: tuple, tangents: tuple):
+    from jax.custom_derivatives import SymbolicZero
+
     out = _smooth_flat(engine, quad_cells, *primals)
+    # The engine is pointwise, so its JVP is the per-point partial derivatives times the
+    # tangents: the partials depend on the primals only (computed once, whatever the
+    # number of tangent directions jacfwd pushes through), and the tangent map is a
+    # plain linear combination that reverse mode transposes for free.
+    with_tau = not isinstance(tangents[0], SymbolicZero)  # temperature not differentiated
+    partials = _partials_fn(engine, quad_cells, with_tau)(*primals)
+    dout = jnp.zeros_like(out)
+    for p, t in zip(partials, tangents):
+        if p is not None and not isinstance(t, SymbolicZero):
+            dout = dout + p * t
+    return out, dout
+
+
+_smooth_flat.defjvp(_smooth_flat_jvp, symbolic_zeros=True)
+
+
+@functools.lru_cache(maxsize=64)
+def _partials_fn(engine: MamdaniEngine, quad_cells: int, with_tau: bool) -> Any:
+    """``(tau, *xs) -> (du/dtau or None, du/dx_1, ...)``, each of the points' shape ``(N,)``.
+
+    Forward mode through the stacked form (forward mode through the unrolled code takes
+    minutes to compile inside a rollout). One JVP gives every input's partial: the points
+    are tiled once per input and each copy is pushed along its own input's direction (the
+    engine is pointwise, so the copies do not interact); ``du/dtau`` (a shared scalar)
+    needs a JVP of its own and is computed only when the temperature is differentiated.
+
+    Under ``vmap`` (an ensemble of rollouts, each evaluating the engine on a few points)
+    the default batching rule would give arrays ``(batch, rows, N)`` whose small minor
+    dimensions XLA-CPU cannot vectorise; the custom rule folds the batch into the point
+    axis instead, ``(rows, batch * N)``, valid for the same pointwise reason.
+    """
 
     def stacked(tau: Array, *xs: Array) -> Array:
         return stacked_output(engine, list(xs), SmoothOps(tau, xs[0].dtype), quad_cells)
 
-    _, dout = jax.jvp(stacked, primals, tangents)
-    return out, dout
+    def partials(tau: Array, *xs: Array) -> tuple[Any, ...]:
+        m, n = len(xs), xs[0].shape[-1]
+        tiled = tuple(jnp.tile(x, m) for x in xs)
+        eye = jnp.repeat(jnp.eye(m, dtype=xs[0].dtype), n, axis=1)  # (m, m * n)
+        _, d = jax.jvp(lambda *v: stacked(tau, *v), tiled, tuple(eye))
+        d_xs = tuple(d.reshape(m, n))
+        d_tau = None
+        if with_tau:
+            _, d_tau = jax.jvp(lambda t: stacked(t, *xs), (tau,), (jnp.ones_like(tau),))
+        return (d_tau, *d_xs)
+
+    fn = jax.custom_batching.custom_vmap(partials)
+
+    @fn.def_vmap
+    def _fold_batch(axis_size: int, in_batched: list, tau: Array, *xs: Array) -> tuple:
+        n_out = (True if with_tau else None, *([True] * len(xs)))
+        if in_batched[0]:  # a temperature per batch member: the stacked code needs a scalar
+            return jax.vmap(partials)(tau, *xs), n_out  # default batching (rare; slower)
+        n = xs[0].shape[-1]
+        flat = [x.reshape(-1) if b else jnp.broadcast_to(x, (axis_size, n)).reshape(-1)
+                for x, b in zip(xs, in_batched[1:])]
+        outs = fn(tau, *flat)
+        return tuple(None if o is None else o.reshape(axis_size, n) for o in outs), n_out
+
+    return fn
 
 
 @functools.lru_cache(maxsize=256)
