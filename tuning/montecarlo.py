@@ -4,7 +4,8 @@ Example::
 
     python -m tuning.montecarlo --ctrl fl,smc,fsmc --scenario paper --n 1000 --seed 0 \\
         --out /tmp/mc1000 [--gains FILE] [--reference paper] [--t-final 40] [--dt 0.001] \\
-        [--chunk 128] [--settle-time 5] [--overwrite]
+        [--chunk 128] [--settle-time 5] [--overwrite] [--devices N] \\
+        [--coordinator HOST:PORT --num-processes N --process-id I]
 
 What it does
 ------------
@@ -24,6 +25,17 @@ last chunk is padded to the chunk size with copies of its last key (no recompila
 the padded runs are dropped. The metrics are reduced run by run (``lax.map``) after the
 ``vmap``-ed simulation, so every run's metrics are bit-identical whatever the chunk size
 (and whatever the ``n`` it is part of): chunked equals unchunked exactly.
+
+Devices and hosts (see ``docs/scaling.md``): the runs of each chunk are split over every
+device JAX sees (all GPUs / TPU cores, and every process's devices when started with
+``--coordinator HOST:PORT --num-processes N --process-id I``, see
+:mod:`wmrjax.distributed`), or over the first ``--devices N``. The chunk is rounded up to
+a multiple of the device count; device ``d`` simulates its ``chunk / devices`` keys with
+the single-device program (``shard_map``), so every run's metrics are those of one device
+running ``chunk / devices`` runs per call (the same bits; other widths agree to rounding),
+and the padded runs are dropped before any statistic. The per-run
+metrics are gathered to every process; statistics are computed from all of them, and
+only process 0 writes files and prints.
 
 Outputs (in ``--out``, which must be empty unless ``--overwrite``)
 ------------------------------------------------------------------
@@ -232,11 +244,27 @@ def _chunk_metrics_impl(gains: Any, keys: Any, nominal: Any, reference: Any, *,
 
 _STATIC = ("controller", "scenario", "t_final", "dt", "control_period", "settle_time", "bound")
 _chunk_jit: Any = None
+_sharded_chunk_jit: Any = None
+
+
+def _sharded_chunk_impl(gains: Any, keys: Any, nominal: Any, reference: Any, *, mesh: Any,
+                        **static: Any) -> dict[str, Any]:
+    """:func:`_chunk_metrics_impl` under ``shard_map``: each device of ``mesh`` runs the
+    single-device program on its ``chunk / devices`` keys; the metrics stay sharded."""
+    import functools
+
+    from jax.sharding import PartitionSpec as P
+
+    from wmrjax.sharding import AXIS, runs_sharded
+
+    body = functools.partial(_chunk_metrics_impl, **static)
+    return runs_sharded(body, mesh, (P(), P(AXIS), P(), P()), P(AXIS))(
+        gains, keys, nominal, reference)
 
 
 def make_chunk_fn(controller: Any, scenario: Any, nominal: Any, reference: Any, *,
                   t_final: float, dt: float, control_period: float | None = None,
-                  settle_time: float = 5.0, bound: Any = None) -> Any:
+                  settle_time: float = 5.0, bound: Any = None, mesh: Any = None) -> Any:
     """The jitted ``(gains, keys) -> {metric: (chunk,)}`` of one chunk of runs.
 
     The closed loop is ``vmap``-ed over the keys (:func:`wmrjax.ensemble.ensemble_rollout`),
@@ -245,25 +273,43 @@ def make_chunk_fn(controller: Any, scenario: Any, nominal: Any, reference: Any, 
     the structure as static arguments, so equal settings reuse the compiled code. The
     returned callable has ``.lower(gains, keys)`` and ``.compile(gains, keys)`` for
     ahead-of-time compilation.
+
+    With a ``mesh`` (:func:`wmrjax.sharding.ensemble_mesh`), the chunk (a multiple of
+    ``mesh.size``) is split over its devices with ``shard_map``: device ``d`` simulates
+    keys ``d c/D .. (d+1) c/D - 1`` and keeps their metrics (output sharded the same way;
+    :func:`wmrjax.sharding.to_host` gathers them). Each run's metrics are the same bits as
+    on one device with ``c / D`` runs per call: each device runs the single-device program
+    on its slice.
     """
-    global _chunk_jit
+    global _chunk_jit, _sharded_chunk_jit
     import jax
 
     from wmrjax.rollout import DivergenceBound
 
-    if _chunk_jit is None:
-        _chunk_jit = jax.jit(_chunk_metrics_impl, static_argnames=_STATIC)
+    if mesh is not None:
+        # The inputs arrive placed (keys split over the mesh, the rest replicated:
+        # wmrjax.sharding.shard_runs / replicate), and jit follows their sharding.
+        if _sharded_chunk_jit is None:
+            _sharded_chunk_jit = jax.jit(_sharded_chunk_impl,
+                                         static_argnames=(*_STATIC, "mesh"))
+        jitted = _sharded_chunk_jit
+    else:
+        if _chunk_jit is None:
+            _chunk_jit = jax.jit(_chunk_metrics_impl, static_argnames=_STATIC)
+        jitted = _chunk_jit
     static = dict(controller=controller, scenario=scenario, t_final=float(t_final),
                   dt=float(dt), control_period=None if control_period is None else
                   float(control_period), settle_time=float(settle_time),
                   bound=DivergenceBound() if bound is None else bound)
+    if mesh is not None:
+        static["mesh"] = mesh
 
     class _Chunk:
         def __call__(self, gains: Any, keys: Any) -> dict[str, Any]:
-            return _chunk_jit(gains, keys, nominal, reference, **static)
+            return jitted(gains, keys, nominal, reference, **static)
 
         def lower(self, gains: Any, keys: Any) -> Any:
-            return _chunk_jit.lower(gains, keys, nominal, reference, **static)
+            return jitted.lower(gains, keys, nominal, reference, **static)
 
         def compile(self, gains: Any, keys: Any) -> tuple[Any, Any]:
             """``(compiled, call)``: the AOT executable (for ``memory_analysis``) and
@@ -285,6 +331,11 @@ class EnsembleResult:
     compile_s: float
     run_s: float
     chunk_memory_bytes: int | None
+    devices: int = 1
+    processes: int = 1
+    #: ``(device id, runs)`` of each shard of a chunk's metrics held by this process
+    #: (the first chunk): how the work was split.
+    shard_layout: list[tuple[int, int]] = dataclasses.field(default_factory=list)
 
     @property
     def steps(self) -> int:
@@ -306,6 +357,9 @@ class EnsembleResult:
             "steps_per_s": self.steps_per_s,
             "chunk": self.chunk,
             "chunk_memory_bytes": self.chunk_memory_bytes,
+            "devices": self.devices,
+            "processes": self.processes,
+            "runs_per_device": self.chunk // max(1, self.devices),
         }
 
 
@@ -327,14 +381,30 @@ def ensemble_metrics(controller: Any, gains: Any, scenario: Any, keys: Any, nomi
                      reference: Any, *, t_final: float, dt: float,
                      control_period: float | None = None, settle_time: float = 5.0,
                      chunk: int = DEFAULT_CHUNK, bound: Any = None,
-                     desc: str | None = None) -> EnsembleResult:
+                     desc: str | None = None, devices: int | None = None,
+                     mesh: Any = None) -> EnsembleResult:
     """Per-run metrics for ``keys`` ((n, 2) raw keys), ``chunk`` runs per compiled call.
 
-    The effective chunk is ``min(chunk, n)``; the last chunk is padded with its last key
-    and the padding dropped. ``desc`` shows a :class:`tuning.progress.Progress` bar.
+    The runs of each chunk are split over ``mesh`` (default
+    :func:`wmrjax.sharding.ensemble_mesh` of ``devices``: every device of every process,
+    or the first ``devices``). The effective chunk is ``min(chunk, n)`` rounded up to a
+    multiple of the device count; the last chunk is padded with its last key and the
+    padding dropped before anything else sees the metrics. ``desc`` shows a
+    :class:`tuning.progress.Progress` bar. Every process gets the metrics of all ``n`` runs
+    (NumPy), whatever the number of devices and processes.
     """
     from tuning.progress import Progress
     from wmrjax.rollout import make_time_grid
+    from wmrjax.sharding import (
+        device_summary,
+        ensemble_mesh,
+        pad_rows,
+        pad_to_multiple,
+        replicate,
+        shard_runs,
+        shard_shapes,
+        to_host,
+    )
 
     grid = make_time_grid(t_final, dt, control_period)
     keys = np.asarray(keys)
@@ -343,11 +413,17 @@ def ensemble_metrics(controller: Any, gains: Any, scenario: Any, keys: Any, nomi
         raise ValueError("ensemble_metrics needs at least one key")
     if isinstance(chunk, bool) or not isinstance(chunk, (int, np.integer)) or chunk < 1:
         raise ValueError(f"chunk={chunk!r} is not allowed; allowed: an integer >= 1")
-    c = int(min(chunk, n))
+    if mesh is None:
+        mesh = ensemble_mesh(devices)
+    n_dev = int(mesh.size)
+    c = pad_to_multiple(int(min(chunk, n)), n_dev)
+    # Shared inputs go to every device once (the AOT executable wants them placed).
+    gains, nominal, reference = replicate((gains, nominal, reference), mesh)
     fn = make_chunk_fn(controller, scenario, nominal, reference, t_final=t_final, dt=dt,
-                       control_period=control_period, settle_time=settle_time, bound=bound)
+                       control_period=control_period, settle_time=settle_time, bound=bound,
+                       mesh=mesh)
     t0 = time.perf_counter()
-    compiled, call = fn.compile(gains, keys[:c])
+    compiled, call = fn.compile(gains, shard_runs(pad_rows(keys[:c], c), mesh))
     compile_s = time.perf_counter() - t0
     mem = _memory_bytes(compiled)
 
@@ -355,13 +431,16 @@ def ensemble_metrics(controller: Any, gains: Any, scenario: Any, keys: Any, nomi
     n_chunks = -(-n // c)
     bar = Progress(n, desc) if desc is not None else None
     n_div = 0
+    layout: list[tuple[int, int]] = []
     t0 = time.perf_counter()
     for j in range(n_chunks):
         lo, hi = j * c, min((j + 1) * c, n)
-        block = keys[lo:hi]
-        if hi - lo < c:  # pad with copies of the last key: same shape, no recompilation
-            block = np.concatenate([block, np.repeat(block[-1:], c - (hi - lo), axis=0)])
-        out = call(gains, block)
+        # pad with copies of the last key: same shape, no recompilation
+        block = shard_runs(pad_rows(keys[lo:hi], c), mesh)
+        sharded = call(gains, block)
+        if j == 0:
+            layout = [(d, shape[0]) for d, shape in shard_shapes(sharded["diverged"])]
+        out = to_host(sharded)
         part = {k: np.asarray(v)[: hi - lo] for k, v in out.items()}
         parts.append(part)
         n_div += int(np.sum(part["diverged"]))
@@ -375,8 +454,11 @@ def ensemble_metrics(controller: Any, gains: Any, scenario: Any, keys: Any, nomi
     # lax.map returns the dict with sorted keys; use the documented order (METRIC_DOCS).
     order = [k for k in METRIC_DOCS if k in parts[0]] + sorted(set(parts[0]) - set(METRIC_DOCS))
     metrics = {k: np.concatenate([p[k] for p in parts]) for k in order}
+    info = device_summary(mesh)
     return EnsembleResult(metrics=metrics, n_runs=n, n_samples=grid.n_samples, chunk=c,
-                          compile_s=compile_s, run_s=run_s, chunk_memory_bytes=mem)
+                          compile_s=compile_s, run_s=run_s, chunk_memory_bytes=mem,
+                          devices=info["devices"], processes=info["processes"],
+                          shard_layout=layout)
 
 
 def _subset_impl(gains: Any, keys: Any, nominal: Any, reference: Any, *, controller: Any,
@@ -462,7 +544,10 @@ def format_table(name: str, summary_entry: Mapping[str, Any], throughput: Mappin
             f"  throughput: {throughput['steps']:,} rollout-steps in {throughput['run_s']:.2f} s"
             f" = {throughput['steps_per_s']:.3g} steps/s (compile {throughput['compile_s']:.1f}"
             f" s, wall {throughput['wall_s']:.1f} s; chunk {throughput['chunk']}"
-            + (f", {mem / 1e9:.2f} GB per chunk" if mem else "") + ")")
+            + (f" over {throughput['devices']} devices" if throughput.get("devices", 1) > 1
+               else "")
+            + (f", {mem / 1e9:.2f} GB per chunk" + (" per device" if throughput.get(
+                "devices", 1) > 1 else "") if mem else "") + ")")
     return "\n".join(lines)
 
 
@@ -723,6 +808,9 @@ def build_parser() -> OneLineParser:
                    "--overwrite)")
     p.add_argument("--overwrite", action="store_true",
                    help="replace the files of a non-empty --out")
+    from wmrjax.distributed import add_arguments
+
+    add_arguments(p)  # --devices, --coordinator, --num-processes, --process-id
     return p
 
 
@@ -745,6 +833,8 @@ class Setup:
     chunk: int
     n_samples: int
     gains_path: str | None
+    devices: int | None = None  # --devices (None: all)
+    mesh: Any = None  # set by main once JAX (and jax.distributed) has started
 
 
 def validate(args: argparse.Namespace) -> Setup:
@@ -792,7 +882,8 @@ def validate(args: argparse.Namespace) -> Setup:
                  reference=W.get_reference(args.reference, nominal), n=args.n, seed=args.seed,
                  t_final=grid.t_final, dt=grid.dt,
                  control_period=args.control_period, settle_time=args.settle_time,
-                 chunk=args.chunk, n_samples=grid.n_samples, gains_path=args.gains)
+                 chunk=args.chunk, n_samples=grid.n_samples, gains_path=args.gains,
+                 devices=getattr(args, "devices", None))
 
 
 def config_dict(s: Setup) -> dict[str, Any]:
@@ -821,7 +912,8 @@ def config_dict(s: Setup) -> dict[str, Any]:
 
 
 def run_setup(s: Setup, *, progress: bool = True) -> dict[str, EnsembleResult]:
-    """The ensemble of every controller of ``s`` (same keys for all)."""
+    """The ensemble of every controller of ``s`` (same keys for all), split over
+    ``s.mesh``."""
     keys = make_keys(s.seed, s.n)
     results = {}
     for name in s.names:
@@ -829,26 +921,44 @@ def run_setup(s: Setup, *, progress: bool = True) -> dict[str, EnsembleResult]:
         results[name] = ensemble_metrics(
             controller, gains, s.scenario, keys, s.nominal, s.reference, t_final=s.t_final,
             dt=s.dt, control_period=s.control_period, settle_time=s.settle_time,
-            chunk=s.chunk, desc=name if progress else None)
+            chunk=s.chunk, desc=name if progress else None, devices=s.devices, mesh=s.mesh)
     return results
 
 
 def main(argv: list[str] | None = None) -> int:
+    from wmrjax import distributed
+
     args = build_parser().parse_args(argv)
+    # Every option is checked before JAX starts (and before jax.distributed connects).
+    dist = distributed.resolve_args(args)
     if args.x64:
         import jax
 
         jax.config.update("jax_enable_x64", True)
     s = validate(args)
-    out = prepare_out(args.out, args.overwrite)
+    check_out(args.out, args.overwrite)
+    distributed.initialize(dist)  # before any JAX computation
+    from wmrjax.sharding import ensemble_mesh
+
+    s.mesh = ensemble_mesh(args.devices, option="--devices")
+    writer = distributed.is_writer()  # only process 0 writes and prints
+    out = prepare_out(args.out, args.overwrite) if writer else Path(args.out)
     t_start = time.perf_counter()
-    print(f"{PROG}: scenario {s.scenario.name!r}, reference {s.reference_name!r}, "
-          f"n = {s.n}, seed = {s.seed}, t_final = {s.t_final:g} s, dt = {s.dt:g} s, "
-          f"chunk = {min(s.chunk, s.n)}", flush=True)
-    results = run_setup(s)
+    from wmrjax.sharding import device_summary
+
+    dev = device_summary(s.mesh)
+    split = (f", {dev['devices']} devices" if dev["devices"] > 1 else "") + (
+        f" in {dev['processes']} processes" if dev["processes"] > 1 else "")
+    if writer:
+        print(f"{PROG}: scenario {s.scenario.name!r}, reference {s.reference_name!r}, "
+              f"n = {s.n}, seed = {s.seed}, t_final = {s.t_final:g} s, dt = {s.dt:g} s, "
+              f"chunk = {min(s.chunk, s.n)}{split}", flush=True)
+    results = run_setup(s, progress=writer)
+    if not writer:
+        return 0
     summary = build_summary(config_dict(s), results, s.entries)
     summary["throughput"] = {name: res.throughput() for name, res in results.items()}
-    summary["machine"] = machine_info()
+    summary["machine"] = {**machine_info(), "sharding": dev}
     for name in s.names:
         controller = s.entries[name][0]
         opts = ", ".join(f"{k}={v}" for k, v in controller_options(controller).items())

@@ -22,6 +22,14 @@ Outputs in ``--out``: ``gains.json`` (the format ``tuning.montecarlo --gains`` r
 ``history.csv``, ``heldout.csv`` (held-out cost against rollouts used), ``checkpoint.pkl``
 (every ``--checkpoint-every`` iterations, atomic), figures. ``--resume`` continues a
 killed run from its checkpoint and reaches the same result as an uninterrupted run.
+
+Devices and hosts (see ``docs/scaling.md``): every batch of runs (training, held-out, each
+CMA-ES / random-search candidate's) is split over every device JAX sees, or the first
+``--devices N``; ``--coordinator HOST:PORT --num-processes N --process-id I`` (or the
+``WMRJAX_*`` variables of :mod:`wmrjax.distributed`) joins several processes / hosts, all
+taking the same steps, and only process 0 writes and prints. Padded runs (when a batch is
+not a multiple of the device count) are in no cost, term, count or gradient; the gains
+agree with a one-device run to rounding.
 """
 
 from __future__ import annotations
@@ -91,6 +99,9 @@ def build_parser() -> OneLineParser:
     p.add_argument("--overwrite", action="store_true", help="replace files in a non-empty --out")
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
     p.add_argument("--x64", action="store_true", help="float64 (default float32)")
+    from wmrjax.distributed import add_arguments
+
+    add_arguments(p)  # --devices, --coordinator, --num-processes, --process-id
     return p
 
 
@@ -172,11 +183,25 @@ def make_config(args: Any) -> dict[str, Any]:
 
 
 class Tuner:
-    """Everything jitted that a tuning run needs, built from its configuration."""
+    """Everything jitted that a tuning run needs, built from its configuration.
 
-    def __init__(self, config: dict[str, Any]) -> None:
+    The runs of every batch (training batch, held-out set, each candidate's batch of
+    CMA-ES / random search) are split over ``mesh`` (default
+    :func:`wmrjax.sharding.ensemble_mesh` of ``devices``: every device of every process):
+    inside each jitted function the keys are padded with copies of the last key to a
+    multiple of the device count, each device simulates its slice (``shard_map``), and
+    the per-run outputs are cut back to the real runs before the batch cost, its
+    gradient, the terms and the counts. The gradient is summed over the devices by XLA;
+    the gains agree with a one-device run to rounding (the batch mean is summed in
+    another order), and on one device they are the same bits as without a mesh.
+    """
+
+    def __init__(self, config: dict[str, Any], devices: int | None = None,
+                 mesh: Any = None) -> None:
         import jax
         import jax.numpy as jnp
+        from jax.sharding import NamedSharding
+        from jax.sharding import PartitionSpec as P
 
         import wmrjax as W
         from wmrjax.controllers import get_controller
@@ -186,8 +211,25 @@ class Tuner:
         from wmrjax.objective import CostWeights, reduce_batch, run_cost, run_terms
         from wmrjax.rollout import sqrt_segment
         from wmrjax.scenarios import Scenario
+        from wmrjax.sharding import (
+            AXIS,
+            ensemble_mesh,
+            pad_rows,
+            pad_to_multiple,
+            replicate,
+            runs_sharded,
+        )
 
         self.config = c = config
+        self.mesh = mesh = ensemble_mesh(devices, option="--devices") if mesh is None else mesh
+        n_dev = int(mesh.size)
+        # Every argument and result is whole on every device of the mesh (the keys are
+        # split inside the functions), so every process can read every result.
+        whole = NamedSharding(mesh, P())
+
+        def jit(fn: Any, n_args: int) -> Any:
+            return jax.jit(fn, in_shardings=(whole,) * n_args, out_shardings=whole)
+
         self.controller = get_controller(c["ctrl"], **c["options"])  # exact: evaluation
         self.train_controller = self.controller.smooth()
         self.nominal = W.RobotParams()
@@ -203,7 +245,10 @@ class Tuner:
                                f"has {', '.join(loaded)}")
             template = loaded[c["ctrl"]][1]
         self.template = template
-        self.z0 = self.space.from_gains(template)
+        # Gains live whole on every device of the mesh, as the optimiser's results do (the
+        # mesh is part of an array's type: host gains would compile a second program).
+        self.replicate = lambda tree: replicate(tree, mesh)
+        self.z0 = self.replicate(self.space.from_gains(template))
         self.n_samples = round(c["horizon"] / c["control_period"])
         kw = dict(t_final=c["horizon"], dt=c["dt"], control_period=c["control_period"])
         seed_key = jax.random.PRNGKey(c["seed"])
@@ -228,16 +273,34 @@ class Tuner:
 
         self.gains_at = gains_at
 
-        def eval_terms(z: Any, keys: Any) -> Any:
-            return terms_of(self.controller, gains_at(z, t1), keys, False)
+        def split(per_run: Any, keys: Any, *shared: Any) -> Any:
+            """``per_run(*shared, keys)`` with the runs split over the mesh: ``keys`` padded
+            with copies of the last key to a multiple of the device count, each device
+            simulating its slice, and the outputs cut back to the real runs (the padded
+            ones never reach a reduction, nor get a gradient)."""
+            n = int(keys.shape[0])
+            padded = pad_rows(keys, pad_to_multiple(n, n_dev))
+            specs = (*(P() for _ in shared), P(AXIS))
+            out = runs_sharded(per_run, mesh, specs, P(AXIS))(*shared, padded)
+            return jax.tree_util.tree_map(lambda v: v[:n], out)
 
-        self.eval_terms = jax.jit(eval_terms)
+        def eval_terms(z: Any, keys: Any) -> Any:
+            def per_run(z: Any, keys: Any) -> Any:
+                return terms_of(self.controller, gains_at(z, t1), keys, False)
+
+            return split(per_run, keys, z)
+
+        self.eval_terms = jit(eval_terms, 2)
 
         def train_loss(z: Any, keys: Any, temperature: Any, norms: Any) -> Any:
             checkpoint = self.grad_mode == "reverse"
-            terms, div = terms_of(self.train_controller, gains_at(z, temperature), keys,
-                                  checkpoint)
-            costs = run_cost(terms, div, self.weights, norms)
+
+            def per_run(z: Any, temperature: Any, norms: Any, keys: Any) -> Any:
+                terms, div = terms_of(self.train_controller, gains_at(z, temperature), keys,
+                                      checkpoint)
+                return run_cost(terms, div, self.weights, norms), terms, div
+
+            costs, terms, div = split(per_run, keys, z, temperature, norms)
             loss = reduce_batch(costs, c["objective"], c["alpha"])
             return loss, ({k: jnp.mean(v) for k, v in terms.items()}, jnp.sum(div))
 
@@ -247,7 +310,7 @@ class Tuner:
         mode = c["grad_mode"]
         self.grad_mode = ("forward" if n_params < 4 else "reverse") if mode == "auto" else mode
         if self.grad_mode == "reverse":
-            self.value_and_grad = jax.jit(jax.value_and_grad(train_loss, has_aux=True))
+            self.value_and_grad = jit(jax.value_and_grad(train_loss, has_aux=True), 4)
         else:
             def fwd(z: Any, keys: Any, temperature: Any, norms: Any) -> Any:
                 def f(zz: Any) -> Any:
@@ -257,21 +320,27 @@ class Tuner:
                 jac, (loss, aux) = jax.jacfwd(f, has_aux=True)(z)
                 return (loss, aux), jac
 
-            self.value_and_grad = jax.jit(fwd)
+            self.value_and_grad = jit(fwd, 4)
 
         def heldout_cost(z: Any, norms: Any) -> Any:
             terms, div = eval_terms(z, self.heldout_keys)
             costs = run_cost(terms, div, self.weights, norms)
             return reduce_batch(costs, c["objective"], c["alpha"]), terms, div
 
-        self.heldout_cost = jax.jit(heldout_cost)
+        self.heldout_cost = jit(heldout_cost, 2)
 
-        def batch_cost(z: Any, keys: Any, norms: Any) -> Any:  # exact controller, for ES
-            terms, div = eval_terms(z, keys)
-            return reduce_batch(run_cost(terms, div, self.weights, norms), c["objective"],
-                                c["alpha"])
+        def population_cost(zs: Any, keys: Any, norms: Any) -> Any:  # exact controller, ES
+            def per_run(zs: Any, norms: Any, keys: Any) -> Any:
+                def one(z: Any) -> Any:
+                    terms, div = terms_of(self.controller, gains_at(z, t1), keys, False)
+                    return run_cost(terms, div, self.weights, norms)
 
-        self.population_cost = jax.jit(jax.vmap(batch_cost, in_axes=(0, None, None)))
+                return jax.vmap(one)(zs).T  # (runs, population): runs lead, to be split
+
+            costs = split(per_run, keys, zs, norms).T  # (population, runs)
+            return jax.vmap(lambda cc: reduce_batch(cc, c["objective"], c["alpha"]))(costs)
+
+        self.population_cost = jit(population_cost, 3)
 
     def batch_keys(self, iteration: int) -> Any:
         import jax
@@ -301,7 +370,7 @@ class Tuner:
     def heldout_report(self, z: Any, norms: dict[str, float]) -> dict[str, Any]:
         import numpy as np
 
-        cost, terms, div = self.heldout_cost(z, norms)
+        cost, terms, div = self.heldout_cost(self.replicate(z), norms)
         keep = ~np.asarray(div)
         rep = {"cost": float(cost), "diverged": int((~keep).sum())}
         for k, v in terms.items():
@@ -345,15 +414,13 @@ def run_adam(tuner: Tuner, state: dict[str, Any], out: Path, progress: Any) -> d
     import numpy as np
     import optax
 
-    from tuning.checkpoint import save_checkpoint
-
     c = tuner.config
     schedule = optax.warmup_cosine_decay_schedule(
         init_value=c["lr"] / 10, peak_value=c["lr"], warmup_steps=max(1, c["iters"] // 10),
         decay_steps=c["iters"], end_value=c["lr"] / 10)
     optimiser = optax.chain(optax.zero_nans(), optax.clip_by_global_norm(1.0),
                             optax.adam(schedule))
-    z = {k: jnp.asarray(v) for k, v in state["z"].items()}
+    z = tuner.replicate({k: jnp.asarray(v) for k, v in state["z"].items()})
     opt_state = state.get("opt_state")
     opt_state = optimiser.init(z) if opt_state is None else jax.tree_util.tree_map(
         jnp.asarray, opt_state)
@@ -383,7 +450,7 @@ def run_adam(tuner: Tuner, state: dict[str, Any], out: Path, progress: Any) -> d
             state["heldout_curve"].append({"rollouts": state["rollouts"], **rep})
         progress.update(1, loss=f"{float(loss):.4f}")
         if (it + 1) % c["checkpoint_every"] == 0:
-            save_checkpoint(out / "checkpoint.pkl", state)
+            _save(out, state)
     return state
 
 
@@ -392,8 +459,6 @@ def run_blackbox(tuner: Tuner, state: dict[str, Any], out: Path,
     """CMA-ES or random search in the unconstrained space; same batches, exact controller."""
     import jax.numpy as jnp
     import numpy as np
-
-    from tuning.checkpoint import save_checkpoint
 
     c = tuner.config
     pop = c["popsize"]
@@ -444,7 +509,7 @@ def run_blackbox(tuner: Tuner, state: dict[str, Any], out: Path,
             state["heldout_curve"].append({"rollouts": state["rollouts"], **rep})
         progress.update(1, best=f"{state['best_cost']:.4f}")
         if (it + 1) % c["checkpoint_every"] == 0:
-            save_checkpoint(out / "checkpoint.pkl", state)
+            _save(out, state)
     return state
 
 
@@ -473,9 +538,13 @@ def _versions() -> dict[str, str]:
             "numpy": np.__version__, "python": platform.python_version()}
 
 
-def write_outputs(tuner: Tuner, state: dict[str, Any], out: Path, plots: bool) -> dict[str, Any]:
+def write_outputs(tuner: Tuner, state: dict[str, Any], out: Path, plots: bool,
+                  write: bool = True) -> dict[str, Any]:
+    """The held-out evaluation of the final gains (every process: it is a sharded
+    computation) and, if ``write``, ``gains.json``, the CSVs and (``plots``) figures."""
     from wmrjax.gains_io import gains_to_dict, save_gains
     from wmrjax.io import atomic_write_text
+    from wmrjax.sharding import device_summary
 
     c = tuner.config
     z_final = state["z"]
@@ -494,7 +563,10 @@ def write_outputs(tuner: Tuner, state: dict[str, Any], out: Path, plots: bool) -
         "rollouts": state["rollouts"], "wall_s": state["wall_s"],
         "grad_mode": tuner.grad_mode if c["method"] == "adam" else None,
         "initial_gains": gains_to_dict(tuner.template),
+        "sharding": device_summary(tuner.mesh),
     }
+    if not write:
+        return result
     save_gains(out / "gains.json", {c["ctrl"]: (tuner.controller, gains)}, config=c,
                result=result, versions=_versions())
     atomic_write_text(out / "history.csv", _csv_text(state["history"]))
@@ -551,44 +623,77 @@ def plot_outputs(tuner: Tuner, state: dict[str, Any], out: Path, gains: Any) -> 
     plt.close(fig)
 
 
+class _Quiet:
+    """Progress of the processes that do not print (multi-process runs)."""
+
+    def update(self, *args: Any, **kwargs: Any) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+def _save(out: Path, state: dict[str, Any]) -> None:
+    """Checkpoint, from process 0 only (every process holds the same state)."""
+    from tuning.checkpoint import save_checkpoint
+    from wmrjax.distributed import is_writer
+
+    if is_writer():
+        save_checkpoint(out / "checkpoint.pkl", state)
+
+
 def main(argv: list[str] | None = None) -> int:
+    from wmrjax import distributed
+
     args = build_parser().parse_args(argv)
+    dist = distributed.resolve_args(args)
     from wmrjax.io import prepare_out_dir
 
     out = Path(args.out)
+    # Everything is checked before JAX starts (and before jax.distributed connects).
     if args.resume:
-        prepare_out_dir(out, overwrite=False, resume=True, marker="checkpoint.pkl")
+        prepare_out_dir(out, overwrite=False, resume=True, marker="checkpoint.pkl",
+                        create=False)
         from tuning.checkpoint import load_checkpoint
 
         state = load_checkpoint(out / "checkpoint.pkl")
         config = state["config"]
-        print(f"resuming {out} at iteration {state['iteration']} (its saved configuration "
-              "is used)", file=sys.stderr)
+        resume_at = state["iteration"]
     else:
         config = make_config(args)
-        prepare_out_dir(out, overwrite=args.overwrite)
+        prepare_out_dir(out, overwrite=args.overwrite, create=False)
         state = None
     import jax
 
+    if config["x64"]:
+        jax.config.update("jax_enable_x64", True)
+    distributed.initialize(dist)  # before any JAX computation
+    from wmrjax.sharding import device_summary, ensemble_mesh
+
+    mesh = ensemble_mesh(args.devices, option="--devices")
     from wmrjax.cache import enable_compilation_cache
 
     enable_compilation_cache()
-    if config["x64"]:
-        jax.config.update("jax_enable_x64", True)
-    from tuning.checkpoint import save_checkpoint
+    writer = distributed.is_writer()  # only process 0 writes and prints
+    if writer:
+        prepare_out_dir(out, overwrite=args.overwrite, resume=args.resume)
+        if args.resume:
+            print(f"resuming {out} at iteration {resume_at} (its saved configuration is "
+                  "used)", file=sys.stderr)
     from tuning.progress import Progress
 
-    tuner = Tuner(config)
+    tuner = Tuner(config, mesh=mesh)
     if state is None:
         norms = tuner.norms()
         state = {"config": config, "iteration": 0, "rollouts": 0, "history": [],
                  "heldout_curve": [], "z": {k: v for k, v in tuner.z0.items()},
                  "opt_state": None, "norms": norms, "wall_s": 0.0,
                  "heldout_before": tuner.heldout_report(tuner.z0, norms)}
-        save_checkpoint(out / "checkpoint.pkl", state)
+        _save(out, state)
     total = config["iters"] if config["method"] == "adam" else max(
         1, config["budget"] // (config["popsize"] * config["batch"]))
-    progress = Progress(total, desc=f"{config['method']} {config['ctrl']}")
+    progress: Any = (Progress(total, desc=f"{config['method']} {config['ctrl']}") if writer
+                     else _Quiet())
     progress.update(state["iteration"])
     stopped = {"flag": False}
     old = signal.getsignal(signal.SIGINT)
@@ -602,17 +707,23 @@ def main(argv: list[str] | None = None) -> int:
         signal.signal(signal.SIGINT, old)
         progress.close()
     state["wall_s"] = state.get("wall_s", 0.0) + time.perf_counter() - t_wall
-    save_checkpoint(out / "checkpoint.pkl", state)
+    _save(out, state)
     if stopped["flag"]:
         print(f"{PROG}: interrupted at iteration {state['iteration']}; state saved, continue "
               f"with: {PROG} --out {out} --resume", file=sys.stderr)
         return 130
-    result = write_outputs(tuner, state, out, plots=not args.no_plots)
+    result = write_outputs(tuner, state, out, plots=not args.no_plots and writer,
+                           write=writer)
+    if not writer:
+        return 0
     b, a = result["heldout_before"], result["heldout_after"]
+    dev = device_summary(mesh)
+    split = (f" over {dev['devices']} devices" if dev["devices"] > 1 else "") + (
+        f" in {dev['processes']} processes" if dev["processes"] > 1 else "")
     print(f"held-out ({config['heldout']} runs, exact controller), before -> after:")
     for k in ("cost", "track", "heading", "chatter", "effort", "diverged"):
         print(f"  {k:<9} {b[k]:>12.5g} -> {a[k]:>12.5g}")
-    print(f"rollouts used: {state['rollouts']}, wall time {state['wall_s']:.1f} s; "
+    print(f"rollouts used: {state['rollouts']}{split}, wall time {state['wall_s']:.1f} s; "
           f"gains written to {out / 'gains.json'}")
     return 0
 

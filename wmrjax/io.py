@@ -47,12 +47,13 @@ def atomic_write_json(path: str | os.PathLike[str], obj: Any) -> Path:
 
 
 def prepare_out_dir(path: str | os.PathLike[str], *, overwrite: bool, resume: bool = False,
-                    marker: str | None = None) -> Path:
+                    marker: str | None = None, create: bool = True) -> Path:
     """Create an output directory, refusing to reuse a non-empty one.
 
     A non-empty directory is an error unless ``overwrite`` (files in it get replaced) or
     ``resume`` (the caller continues its own run there; ``marker`` names a file that must
-    exist for that).
+    exist for that). ``create=False`` only checks (for the processes of a multi-process
+    run that do not write, and to check before starting JAX).
     """
     out = Path(path)
     if out.exists() and not out.is_dir():
@@ -66,5 +67,6 @@ def prepare_out_dir(path: str | os.PathLike[str], *, overwrite: bool, resume: bo
             f"--out {str(out)!r} is not empty; pass --overwrite to replace its files, or "
             "--resume to continue the run saved there"
         )
-    out.mkdir(parents=True, exist_ok=True)
+    if create:
+        out.mkdir(parents=True, exist_ok=True)
     return out
