@@ -50,10 +50,13 @@ from wmrjax.cli import CliError, OneLineParser, run_cli
 PROG = "python -m tuning.optimise"
 
 DEFAULTS = {
-    # per controller: (iters, batch, lr, temperature start, temperature end)
-    "fl": (40, 16, 0.1, 1.0, 1.0),
-    "smc": (40, 16, 0.1, 0.05, 0.002),
-    "fsmc": (40, 16, 0.1, 0.1, 0.01),
+    # per controller: (iters, batch, lr, temperature start, temperature end, horizon s).
+    # Sized so the default run ends in under 5 minutes on a 2-core CPU (FSMC: one
+    # gradient step over 8 x 20 s costs ~8 s there; its smooth engine's derivatives
+    # dominate, see docs/performance.md).
+    "fl": (40, 16, 0.1, 1.0, 1.0, 40.0),
+    "smc": (40, 16, 0.1, 0.05, 0.002, 40.0),
+    "fsmc": (24, 8, 0.1, 0.1, 0.01, 20.0),
 }
 
 
@@ -74,7 +77,8 @@ def build_parser() -> OneLineParser:
                    "generation [8]")
     p.add_argument("--lr", type=float, default=None, help="Adam peak learning rate in log-gain "
                    "units [0.1]")
-    p.add_argument("--horizon", type=float, default=40.0, help="rollout horizon, s [40]")
+    p.add_argument("--horizon", type=float, default=None,
+                   help="horizon of training and held-out runs, s [fl, smc 40; fsmc 20]")
     p.add_argument("--dt", type=float, default=1e-3, help="integration step, s [0.001]")
     p.add_argument("--control-period", type=float, default=None,
                    help="controller period, s [= dt]")
@@ -128,7 +132,8 @@ def make_config(args: Any) -> dict[str, Any]:
     if args.reference not in REFERENCES:
         raise CliError(f"--reference={args.reference!r} is not allowed; allowed: "
                        f"{', '.join(REFERENCES)}")
-    iters0, batch0, lr0, t0, t1 = DEFAULTS[args.ctrl]
+    iters0, batch0, lr0, t0, t1, horizon0 = DEFAULTS[args.ctrl]
+    horizon = horizon0 if args.horizon is None else args.horizon
     iters = iters0 if args.iters is None else args.iters
     batch = batch0 if args.batch is None else args.batch
     lr = lr0 if args.lr is None else args.lr
@@ -143,7 +148,7 @@ def make_config(args: Any) -> dict[str, Any]:
     if not (math.isfinite(lr) and lr > 0):
         raise CliError(f"--lr={lr!r} is not allowed; allowed: a finite number > 0")
     try:
-        grid = make_time_grid(args.horizon, args.dt, args.control_period)
+        grid = make_time_grid(horizon, args.dt, args.control_period)
     except ValueError as err:
         raise CliError(str(err).replace("t_final", "--horizon")) from None
     try:
