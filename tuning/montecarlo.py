@@ -23,8 +23,11 @@ compiled function), so memory is bounded by one chunk (about 6 MB per run for 40
 1 kHz in float32; the compiled chunk's temporary memory is measured and reported). The
 last chunk is padded to the chunk size with copies of its last key (no recompilation) and
 the padded runs are dropped. The metrics are reduced run by run (``lax.map``) after the
-``vmap``-ed simulation, so every run's metrics are bit-identical whatever the chunk size
-(and whatever the ``n`` it is part of): chunked equals unchunked exactly.
+``vmap``-ed simulation, so they do not depend on the chunk's other runs. The simulation
+itself is compiled for the chunk's width, and XLA may vectorise different widths
+differently: a run's metrics then agree across chunk sizes to rounding (seen: up to
+7e-14 relative in float64 at width 6 against widths 1, 2, 3 and 10, which agree bit for
+bit), not always to the bit.
 
 Devices and hosts (see ``docs/scaling.md``): the runs of each chunk are split over every
 device JAX sees (all GPUs / TPU cores, and every process's devices when started with
@@ -269,7 +272,7 @@ def make_chunk_fn(controller: Any, scenario: Any, nominal: Any, reference: Any, 
 
     The closed loop is ``vmap``-ed over the keys (:func:`wmrjax.ensemble.ensemble_rollout`),
     then the metrics are computed run by run with ``lax.map`` so that they do not depend on
-    the batch width (bit-identical for any chunk size). One module-level ``jax.jit`` with
+    the other runs (equal across chunk sizes to rounding). One module-level ``jax.jit`` with
     the structure as static arguments, so equal settings reuse the compiled code. The
     returned callable has ``.lower(gains, keys)`` and ``.compile(gains, keys)`` for
     ahead-of-time compilation.

@@ -112,11 +112,12 @@ class FuzzySlidingModeController(Controller):
         # (batch,) arrays. A single call on the (2,) pair becomes (batch, 2) arrays whose
         # minor dimension of 2 defeats XLA's vectorisation: ~15x slower per evaluation
         # inside the rollout's scan (tuning/benchmark.py, docs/performance.md).
-        if self.engine == "exact":
-            u_f = jnp.stack([self.rules(x_s[i], x_ds[i]) for i in range(2)])
-        else:
-            u_f = jnp.stack([self.rules.smooth(x_s[i], x_ds[i], temperature=gains.temperature)
-                             for i in range(2)])
+        def engine(x: Any, dx: Any) -> Any:
+            if self.engine == "exact":
+                return self.rules(x, dx)
+            return self.rules.smooth(x, dx, temperature=gains.temperature)
+
+        u_f = jnp.stack([engine(x_s[i], x_ds[i]) for i in range(2)])
         w = -gains.kf * u_f
         torque = sliding_mode_torque(nominal, meas, ref, gains.kp, gains.ki, gains.kd, e, edot, w)
         return torque, (e_int + e * dt, s, ds), {"s": s, "ds": ds, "u_f": u_f}
