@@ -170,3 +170,17 @@ def test_open_loop_matches_scipy_dop853(params):
     worst = max(worst, float(np.max(np.abs(np.asarray(tr.final_state) - x))))
     assert worst <= 1e-7, worst
     assert float(np.hypot(*x[:2])) > 0.1  # it went somewhere: the check is not vacuous
+
+
+def test_plant_terms_give_the_same_derivative_as_the_parameters():
+    """The rollout's precomputed PlantTerms path equals the direct one (batched plants too)."""
+    p = W.RobotParams(M=jnp.array([8.0, 12.0]), Iz=jnp.array([0.9, 1.2]), c_w=0.02)
+    x = jnp.array([[0.1, -0.2, 0.3, 0.4, -0.1], [1.0, 2.0, -2.5, -0.3, 0.2]])
+    T = jnp.array([[0.5, -0.2], [1.0, 0.7]])
+    direct = jax.vmap(lambda M, Iz, xx, tt: D.state_derivative(
+        p.replace(M=M, Iz=Iz), xx, tt))(p.M, p.Iz, x, T)
+    terms = D.plant_terms(p)
+    via_terms = D.state_derivative(
+        D.PlantTerms(*(jnp.broadcast_to(v, (2,)) for v in jax.tree_util.tree_leaves(terms))),
+        x, T)
+    np.testing.assert_allclose(via_terms, direct, rtol=1e-13, atol=1e-15)

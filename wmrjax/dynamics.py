@@ -40,8 +40,10 @@ from typing import Any
 import jax.numpy as jnp
 
 from wmrjax.params import RobotParams
+from wmrjax.pytree import pytree_dataclass
 
 __all__ = [
+    "PlantTerms",
     "accelerations",
     "axle_lateral_velocity",
     "friction_torque",
@@ -49,6 +51,7 @@ __all__ = [
     "kinetic_energy",
     "mass_matrix",
     "mass_matrix_times",
+    "plant_terms",
     "quasi_velocities",
     "state_derivative",
     "velocity_terms",
@@ -132,48 +135,94 @@ def velocity_terms(params: RobotParams, theta: Array, qdot: Array) -> Array:
     return jnp.stack([common - gyro, common + gyro], -1)
 
 
+@pytree_dataclass
+class PlantTerms:
+    """The constants of the equations of motion of one plant, computed once per rollout.
+
+    A rollout evaluates the dynamics ``4 * substeps`` times per control sample; with a
+    batch of randomised plants each of these constants is a per-run array, and XLA does
+    not hoist their divisions out of the time loop, so :func:`rollout
+    <wmrjax.rollout.rollout>` builds them once with :func:`plant_terms` (differentiable in
+    every :class:`RobotParams` field) and the loop only multiplies.
+
+    Attributes (each of the parameters' shape):
+        inv_a: ``1 / a``, 1/m.
+        spin: ``Iw a / R`` (N m s^2), the wheel-spin term of ``V``, times ``omega^2``.
+        G: the gyroscopic coefficient of the compact form (N m s^2 per m).
+        inv_2P, inv_2K: ``1 / (2 P)``, ``1 / (2 K)`` (m per N m s^2).
+        fric_v: ``c_w / R`` (N s/m), wheel friction per m/s of forward speed.
+        fric_w: ``c_w l / R`` (N m s/rad), wheel friction per rad/s of turn rate.
+    """
+
+    inv_a: Any
+    spin: Any
+    G: Any
+    inv_2P: Any
+    inv_2K: Any
+    fric_v: Any
+    fric_w: Any
+
+
+def plant_terms(params: RobotParams) -> PlantTerms:
+    """:class:`PlantTerms` of ``params`` (works on batched parameters, leaf by leaf)."""
+    P, K, G = _coefficients(params)
+    return PlantTerms(
+        inv_a=1.0 / params.a,
+        spin=params.Iw * params.a / params.R,
+        G=G,
+        inv_2P=1.0 / (2.0 * P),
+        inv_2K=1.0 / (2.0 * K),
+        fric_v=params.c_w / params.R,
+        fric_w=params.c_w * params.l / params.R,
+    )
+
+
 def accelerations(
-    params: RobotParams, theta: Array, qdot: Array, torque: Array, disturbance: Array | None = None
+    params: RobotParams | PlantTerms, theta: Array, qdot: Array, torque: Array,
+    disturbance: Array | None = None
 ) -> Array:
     """CoM acceleration ``qddot = M^-1 (T - V - F - D)`` (m/s^2), shape (..., 2).
 
     ``M = [[-K c - P s, P c - K s], [K c - P s, P c + K s]]`` has ``det M = -2 K P``; its
     inverse is written out, which is cheaper than a batched LAPACK solve per RK stage.
+    ``params`` may be the precomputed :class:`PlantTerms` (what the rollout loop passes).
     """
-    P, K, G = _coefficients(params)
+    k = params if isinstance(params, PlantTerms) else plant_terms(params)
     c, s = jnp.cos(theta), jnp.sin(theta)
     v = -qdot[..., 0] * s + qdot[..., 1] * c
-    omega = -(qdot[..., 0] * c + qdot[..., 1] * s) / params.a
-    common = params.Iw * params.a / params.R * omega**2
-    gyro = G * v * omega
-    fric_r = params.c_w * (v + params.l * omega) / params.R
-    fric_l = params.c_w * (v - params.l * omega) / params.R
+    omega = -(qdot[..., 0] * c + qdot[..., 1] * s) * k.inv_a
+    common = k.spin * omega**2
+    gyro = k.G * v * omega
+    fric_r = k.fric_v * v + k.fric_w * omega
+    fric_l = k.fric_v * v - k.fric_w * omega
     b_r = torque[..., 0] - common + gyro - fric_r
     b_l = torque[..., 1] - common - gyro - fric_l
     if disturbance is not None:
         b_r = b_r - disturbance[..., 0]
         b_l = b_l - disturbance[..., 1]
     # f.qddot = (b_r + b_l) / (2P), n.qddot = (b_r - b_l) / (2K); qddot = (f.qddot) f + (n.qddot) n.
-    a_f = (b_r + b_l) / (2.0 * P)
-    a_n = (b_r - b_l) / (2.0 * K)
+    a_f = (b_r + b_l) * k.inv_2P
+    a_n = (b_r - b_l) * k.inv_2K
     return jnp.stack([-a_f * s - a_n * c, a_f * c - a_n * s], -1)
 
 
 def state_derivative(
-    params: RobotParams, state: Array, torque: Array, disturbance: Array | None = None
+    params: RobotParams | PlantTerms, state: Array, torque: Array,
+    disturbance: Array | None = None
 ) -> Array:
     """Time derivative of the state ``(X, Y, theta, Xdot, Ydot)``, shape (..., 5).
 
     Args:
-        params: true plant parameters.
+        params: true plant parameters, or their precomputed :class:`PlantTerms`.
         state: (..., 5) state.
         torque: (..., 2) wheel torques ``(T_R, T_L)``, N m.
         disturbance: optional (..., 2) exogenous torque ``D`` (N m), opposing the motors.
     """
     theta = state[..., 2]
     qdot = state[..., 3:5]
-    qddot = accelerations(params, theta, qdot, torque, disturbance)
-    thetadot = heading_rate(params, theta, qdot)
+    k = params if isinstance(params, PlantTerms) else plant_terms(params)
+    qddot = accelerations(k, theta, qdot, torque, disturbance)
+    thetadot = -(qdot[..., 0] * jnp.cos(theta) + qdot[..., 1] * jnp.sin(theta)) * k.inv_a
     return jnp.concatenate([qdot, thetadot[..., None], qddot], -1)
 
 

@@ -23,7 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from wmrjax.controllers.base import Controller
-from wmrjax.dynamics import state_derivative
+from wmrjax.dynamics import PlantTerms, plant_terms, state_derivative
 from wmrjax.params import RobotParams
 from wmrjax.reference import Reference, model_heading
 from wmrjax.trajectory import Trajectory
@@ -90,9 +90,11 @@ def make_time_grid(t_final: float, dt: float, control_period: float | None = Non
     return TimeGrid(float(t_final), float(dt), float(control_period), n, substeps)
 
 
-def rk4_step(params: RobotParams, state: Array, torque: Array, disturbance: Array | None,
-             dt: float) -> Array:
-    """One classical Runge-Kutta step of ``dt`` seconds with the torque held constant."""
+def rk4_step(params: RobotParams | PlantTerms, state: Array, torque: Array,
+             disturbance: Array | None, dt: float) -> Array:
+    """One classical Runge-Kutta step of ``dt`` seconds with the torque held constant.
+
+    ``params`` may be the plant's precomputed :class:`~wmrjax.dynamics.PlantTerms`."""
     f = partial(state_derivative, params, torque=torque, disturbance=disturbance)
     k1 = f(state)
     k2 = f(state + (dt / 2) * k1)
@@ -202,6 +204,9 @@ def _rollout(controller: Controller, gains: Any, plant: RobotParams, reference: 
     ref0 = jax.tree_util.tree_map(lambda x: x[0], ref)
     cstate0 = controller.init(gains, nominal, state0 + measurement_noise[0], ref0, tc)
 
+    # The plant's constants once, not in every RK stage (see PlantTerms: why).
+    terms = plant_terms(plant)
+
     def sample_step(carry, xs):
         state, cstate, alive, diverged_at = carry
         ref_k, noise_k, dist_k = xs
@@ -210,7 +215,7 @@ def _rollout(controller: Controller, gains: Any, plant: RobotParams, reference: 
         torque = jnp.asarray(torque, dtype)
 
         def substep(_, x):
-            return rk4_step(plant, x, torque, dist_k, grid.dt)
+            return rk4_step(terms, x, torque, dist_k, grid.dt)
 
         if grid.substeps == 1:
             new_state = substep(0, state)

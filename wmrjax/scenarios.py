@@ -137,6 +137,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from wmrjax import threefry
 from wmrjax.params import RobotParams
 
 if sys.version_info >= (3, 11):
@@ -378,7 +379,7 @@ def _band_limited_noise(
     A, B, d, L, gain = (jnp.asarray(v, dtype) for v in _filter_design(cutoff, period))
     # One draw (cheaper to compile under vmap than two): the first two rows give the
     # stationary initial state of each wheel's filter, the rest is the white input.
-    z = jax.random.normal(key, (n_ctrl + 2, _N_WHEEL), dtype)
+    z = threefry.normal(key, (n_ctrl + 2, _N_WHEEL), dtype)
     x0 = z[:2].T @ L.T  # (wheel, state), x0 = L z per wheel
     white = z[2:]
 
@@ -698,7 +699,7 @@ def _gaussian(
     shape = (*lead, len(std))
     if max(std) == 0.0:
         return jnp.zeros(shape, dtype)
-    return jnp.asarray(std, dtype) * jax.random.normal(key, shape, dtype)
+    return jnp.asarray(std, dtype) * threefry.normal(key, shape, dtype)
 
 
 # ------------------------------------------------------------------------------ files

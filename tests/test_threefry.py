@@ -1,0 +1,88 @@
+"""wmrjax.threefry reproduces jax.random bit for bit (the oracle), and falls back to it."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from wmrjax import threefry as TF
+
+SHAPES = [(), (1,), (7,), (1000, 5), (13, 2), (3, 4, 5), (0,), (0, 5)]
+
+
+def _same(a, b):
+    a, b = np.asarray(a), np.asarray(b)
+    assert a.shape == b.shape and a.dtype == b.dtype
+    # Compare the bits: equal floats, and no nan / -0.0 ambiguity.
+    assert np.array_equal(a.reshape(-1).view(np.uint8), b.reshape(-1).view(np.uint8))
+
+
+@pytest.mark.parametrize("shape", SHAPES)
+@pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64])
+def test_normal_equals_jax_random(shape, dtype):
+    key = jax.random.PRNGKey(17)
+    # Both under one jit each, as used: the same XLA fusions decide FMA contraction.
+    ours = jax.jit(lambda k: TF.normal(k, shape, dtype))(key)
+    ref = jax.jit(lambda k: jax.random.normal(k, shape, dtype))(key)
+    _same(ours, ref)
+
+
+@pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64])
+def test_uniform_equals_jax_random(dtype):
+    key = jax.random.PRNGKey(3)
+    ours = jax.jit(lambda k: TF.uniform(k, (500, 3), dtype, -2.0, 3.0))(key)
+    ref = jax.jit(lambda k: jax.random.uniform(k, (500, 3), dtype, -2.0, 3.0))(key)
+    _same(ours, ref)
+    assert float(ours.min()) >= -2.0 and float(ours.max()) < 3.0
+
+
+@pytest.mark.parametrize("width,dtype", [(32, jnp.uint32), (64, jnp.uint64)])
+def test_bits_equal_jax_random(width, dtype):
+    key = jax.random.PRNGKey(123)
+    _same(TF.random_bits(key, (257, 3), width), jax.random.bits(key, (257, 3), dtype))
+
+
+def test_vmap_over_keys_and_typed_keys():
+    keys = jax.random.split(jax.random.PRNGKey(0), 9)
+    ours = jax.jit(jax.vmap(lambda k: TF.normal(k, (400, 5))))(keys)
+    ref = jax.jit(jax.vmap(lambda k: jax.random.normal(k, (400, 5))))(keys)
+    _same(ours, ref)
+    typed = jax.random.key(5)
+    _same(jax.jit(lambda k: TF.normal(k, (33,)))(typed),
+          jax.jit(lambda k: jax.random.normal(k, (33,)))(typed))
+
+
+def test_other_prng_implementation_falls_back_to_jax_random():
+    key = jax.random.key(1, impl="rbg")
+    _same(jax.jit(lambda k: TF.normal(k, (64,)))(key),
+          jax.jit(lambda k: jax.random.normal(k, (64,)))(key))
+
+
+def test_not_partitionable_falls_back_to_jax_random():
+    key = jax.random.PRNGKey(8)
+    with jax.threefry_partitionable(False):
+        ours = jax.jit(lambda k: TF.normal(k, (50, 2)))(key)
+        ref = jax.jit(lambda k: jax.random.normal(k, (50, 2)))(key)
+    _same(ours, ref)
+
+
+def test_draws_are_standard_normal():
+    # A sanity check independent of jax.random: moments of 2e5 draws.
+    z = np.asarray(TF.normal(jax.random.PRNGKey(0), (200_000,), jnp.float64))
+    assert abs(z.mean()) < 5 * 1 / np.sqrt(z.size)
+    assert abs(z.var() - 1) < 5 * np.sqrt(2 / z.size)
+
+
+@pytest.mark.parametrize("bad", [(-1,), (2**16, 2**16)])
+def test_bad_shape_is_a_clear_error(bad):
+    with pytest.raises(ValueError, match="shape"):
+        TF.normal(jax.random.PRNGKey(0), bad)
+
+
+def test_bad_width_and_dtype():
+    with pytest.raises(ValueError, match="width"):
+        TF.random_bits(jax.random.PRNGKey(0), (3,), 16)
+    with pytest.raises(ValueError, match="dtype"):
+        TF.uniform(jax.random.PRNGKey(0), (3,), jnp.float16)

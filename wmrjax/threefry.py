@@ -1,0 +1,138 @@
+"""Gaussian and uniform draws bit-identical to ``jax.random``, several times faster on CPU.
+
+Why: on the CPU backend JAX lowers the Threefry-2x32 hash with its five rounds rolled
+into a loop (to keep compile times short), and XLA then makes one pass over the whole
+output array per round. For the Monte-Carlo scenarios, which draw a few normals per run
+and control sample (millions per chunk), that pass structure made sampling cost as much
+as the closed-loop simulation itself (17-34 ns per 32-bit word against 2-3 ns unrolled on
+this machine). Here the same hash is written out round by round in ``jax.numpy``, so XLA
+fuses it into one loop, and the bits are post-processed exactly as ``jax.random`` does:
+
+* :func:`random_bits` equals ``jax.random.bits(key, shape, uint32/uint64)``,
+* :func:`uniform` equals ``jax.random.uniform(key, shape, dtype, minval, maxval)``,
+* :func:`normal` equals ``jax.random.normal(key, shape, dtype)``,
+
+bit for bit (tested), for Threefry keys (raw ``uint32[2]`` or typed ``jax.random.key``)
+under JAX's default ``jax_threefry_partitionable=True``, where element ``i`` of the
+flattened output hashes the counter ``i``. With any other PRNG implementation or setting,
+they call ``jax.random`` itself: the numbers are then still those of ``jax.random``.
+
+Shapes: ``shape`` is a tuple of Python ints with fewer than ``2**32`` elements; the key is
+one key (no batch axes: use ``vmap``, like ``jax.random``).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+__all__ = ["normal", "random_bits", "uniform"]
+
+Array = Any
+
+_ROTATIONS = ((13, 15, 26, 6), (17, 29, 16, 24))
+_PARITY = np.uint32(0x1BD11BDA)
+
+
+def _rotl(x: Array, d: int) -> Array:
+    return (x << np.uint32(d)) | (x >> np.uint32(32 - d))
+
+
+def _threefry2x32(k0: Array, k1: Array, x0: Array, x1: Array) -> tuple[Array, Array]:
+    """Threefry-2x32 with 20 rounds (Salmon et al. 2011), as JAX's ``threefry2x32_p``."""
+    ks = (k0, k1, k0 ^ k1 ^ _PARITY)
+    x0 = x0 + ks[0]
+    x1 = x1 + ks[1]
+    for i in range(5):
+        for r in _ROTATIONS[i % 2]:
+            x0 = x0 + x1
+            x1 = _rotl(x1, r)
+            x1 = x0 ^ x1
+        x0 = x0 + ks[(i + 1) % 3]
+        x1 = x1 + ks[(i + 2) % 3] + np.uint32(i + 1)
+    return x0, x1
+
+
+def _threefry_key_words(key: Array) -> tuple[Array, Array] | None:
+    """The two key words, or ``None`` when this module cannot reproduce ``jax.random``."""
+    if not getattr(jax.config, "jax_threefry_partitionable"):
+        return None
+    if jnp.issubdtype(key.dtype, jax.dtypes.prng_key):
+        if str(jax.random.key_impl(key)) not in ("threefry2x32", "fry"):
+            return None
+        data = jax.random.key_data(key)
+    else:
+        if getattr(jax.config, "jax_default_prng_impl") != "threefry2x32":
+            return None
+        data = jnp.asarray(key)
+    if data.shape != (2,) or data.dtype != jnp.uint32:
+        return None
+    return data[0], data[1]
+
+
+def _check_shape(shape: Any) -> tuple[int, ...]:
+    shape = tuple(int(d) for d in shape)
+    if any(d < 0 for d in shape) or math.prod(shape) >= 2**32:
+        raise ValueError(f"shape={shape!r} is not allowed; allowed: sizes >= 0, fewer than "
+                         "2**32 elements")
+    return shape
+
+
+def random_bits(key: Array, shape: tuple[int, ...], width: int = 32) -> Array:
+    """Uniform random bits, ``uint32`` (``width=32``) or ``uint64`` (``width=64``), equal to
+    ``jax.random.bits(key, shape, dtype)``."""
+    shape = _check_shape(shape)
+    if width not in (32, 64):
+        raise ValueError(f"width={width!r} is not allowed; allowed: 32 or 64")
+    words = _threefry_key_words(key)
+    dtype = jnp.uint32 if width == 32 else jnp.uint64
+    if words is None:
+        return jax.random.bits(key, shape, dtype)
+    # Partitionable Threefry: element i (row-major) hashes the 64-bit counter i = (0, i).
+    # Flat, reshaped at the end: see normal() on small minor dimensions.
+    count = jax.lax.iota(jnp.uint32, math.prod(shape))
+    hi, lo = _threefry2x32(words[0], words[1], jnp.zeros_like(count), count)
+    if width == 32:
+        return (hi ^ lo).reshape(shape)
+    return ((hi.astype(jnp.uint64) << np.uint64(32)) | lo.astype(jnp.uint64)).reshape(shape)
+
+
+def uniform(key: Array, shape: tuple[int, ...], dtype: Any = float, minval: Any = 0.0,
+            maxval: Any = 1.0) -> Array:
+    """Uniform on ``[minval, maxval)``, equal to ``jax.random.uniform`` (float32 or 64)."""
+    dtype = jnp.dtype(jax.dtypes.canonicalize_dtype(dtype))
+    if dtype not in (jnp.dtype(jnp.float32), jnp.dtype(jnp.float64)):
+        raise ValueError(f"dtype={dtype} is not allowed; allowed: float32 or float64")
+    shape = _check_shape(shape)
+    if _threefry_key_words(key) is None:
+        return jax.random.uniform(key, shape, dtype, minval, maxval)
+    finfo = jnp.finfo(dtype)
+    nbits, nmant = finfo.bits, finfo.nmant
+    bits = random_bits(key, (math.prod(shape),), nbits)
+    uint = bits.dtype
+    # As jax.random: random mantissa under the exponent of 1.0, giving [1, 2), minus 1.
+    one = np.array(1.0, dtype).view(uint)
+    float_bits = (bits >> np.array(nbits - nmant, uint)) | one
+    floats = jax.lax.bitcast_convert_type(float_bits, dtype) - jnp.array(1.0, dtype)
+    lo = jnp.asarray(minval, dtype)
+    hi = jnp.asarray(maxval, dtype)
+    return jnp.maximum(lo, floats * (hi - lo) + lo).reshape(shape)
+
+
+def normal(key: Array, shape: tuple[int, ...], dtype: Any = float) -> Array:
+    """Standard normal draws, equal to ``jax.random.normal(key, shape, dtype)``."""
+    dtype = jnp.dtype(jax.dtypes.canonicalize_dtype(dtype))
+    shape = _check_shape(shape)
+    if _threefry_key_words(key) is None:
+        return jax.random.normal(key, shape, dtype)
+    # jax.random.normal: sqrt(2) erfinv(u), u uniform on (nextafter(-1, 0), 1). Computed
+    # flat and reshaped at the end (the same elements: counters run row-major): with a
+    # small minor dimension such as (N, 5), XLA-CPU does not vectorise the fused
+    # hash + erfinv loop, which then runs ~7x slower.
+    lo = np.nextafter(np.array(-1.0, dtype), np.array(0.0, dtype), dtype=dtype)
+    u = uniform(key, (math.prod(shape),), dtype, lo, np.array(1.0, dtype))
+    return (jnp.asarray(np.sqrt(2), dtype) * jax.lax.erf_inv(u)).reshape(shape)
