@@ -51,6 +51,32 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
+def test_cpu_device_per_core_sets_the_count_unless_the_user_chose(tmp_path):
+    code = """
+    import json, os, sys
+    import jax
+    from wmrjax.sharding import cpu_device_per_core
+    got = cpu_device_per_core(3)
+    n = jax.device_count()
+    again = cpu_device_per_core(2)  # JAX has started: the devices stay
+    json.dump([got, n, again, jax.device_count()], open(sys.argv[1], "w"))
+    """
+    env = _env(1)
+    env.pop("XLA_FLAGS")
+    env.pop("JAX_NUM_CPU_DEVICES", None)
+
+    def run(env: dict[str, str], name: str) -> object:
+        path = tmp_path / name
+        p = subprocess.run([sys.executable, "-c", textwrap.dedent(code), str(path)], cwd=ROOT,
+                           env=env, capture_output=True, text=True, timeout=300)
+        assert p.returncode == 0, p.stderr[-4000:]
+        return json.loads(path.read_text())
+
+    assert run(env, "a.json") == [3, 3, None, 3]
+    assert run({**env, "JAX_NUM_CPU_DEVICES": "2"}, "b.json") == [None, 2, None, 2]
+    assert run(_env(4), "c.json") == [None, 4, None, 4]  # XLA_FLAGS chose
+
+
 # -------------------------------------------------------------------- helpers, 1 device
 def test_padding_and_mesh_helpers():
     import jax

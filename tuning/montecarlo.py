@@ -98,8 +98,10 @@ __all__ = [
 
 PROG = "python -m tuning.montecarlo"
 
-#: Default runs per compiled chunk: ~0.75 GB of temporaries for 40 s at 1 kHz in float32
-#: (FL; FSMC records three more signals, ~0.9 GB), well under 2 GB.
+#: Default runs per device in a compiled chunk (the chunk is this times the device count):
+#: ~0.7 GB of temporaries per device for 40 s at 1 kHz in float32 (FSMC), well under 2 GB.
+#: Fewer runs per device pay the per-chunk overhead more often (FSMC, 2 CPU devices: 2.8 M
+#: steps/s at 64 per device, 3.1 M at 128).
 DEFAULT_CHUNK = 128
 
 #: Static options each controller gets unless a gains file says otherwise: SMC with the
@@ -383,10 +385,11 @@ def _memory_bytes(compiled: Any) -> int | None:
 def ensemble_metrics(controller: Any, gains: Any, scenario: Any, keys: Any, nominal: Any,
                      reference: Any, *, t_final: float, dt: float,
                      control_period: float | None = None, settle_time: float = 5.0,
-                     chunk: int = DEFAULT_CHUNK, bound: Any = None,
+                     chunk: int | None = None, bound: Any = None,
                      desc: str | None = None, devices: int | None = None,
                      mesh: Any = None) -> EnsembleResult:
-    """Per-run metrics for ``keys`` ((n, 2) raw keys), ``chunk`` runs per compiled call.
+    """Per-run metrics for ``keys`` ((n, 2) raw keys), ``chunk`` runs per compiled call
+    (default :data:`DEFAULT_CHUNK` runs per device of the mesh).
 
     The runs of each chunk are split over ``mesh`` (default
     :func:`wmrjax.sharding.ensemble_mesh` of ``devices``: every device of every process,
@@ -414,11 +417,14 @@ def ensemble_metrics(controller: Any, gains: Any, scenario: Any, keys: Any, nomi
     n = int(keys.shape[0])
     if n < 1:
         raise ValueError("ensemble_metrics needs at least one key")
-    if isinstance(chunk, bool) or not isinstance(chunk, (int, np.integer)) or chunk < 1:
+    if chunk is not None and (isinstance(chunk, bool) or not isinstance(chunk, (int, np.integer))
+                              or chunk < 1):
         raise ValueError(f"chunk={chunk!r} is not allowed; allowed: an integer >= 1")
     if mesh is None:
         mesh = ensemble_mesh(devices)
     n_dev = int(mesh.size)
+    if chunk is None:
+        chunk = DEFAULT_CHUNK * n_dev
     c = pad_to_multiple(int(min(chunk, n)), n_dev)
     # Shared inputs go to every device once (the AOT executable wants them placed).
     gains, nominal, reference = replicate((gains, nominal, reference), mesh)
@@ -792,9 +798,9 @@ def build_parser() -> OneLineParser:
                    help="RK4 step, s [0.001]")
     p.add_argument("--control-period", type=_float_option("--control-period"), default=None,
                    help="controller sample period, s, a whole multiple of --dt [= dt]")
-    p.add_argument("--chunk", type=_int_option("--chunk", 1), default=DEFAULT_CHUNK,
-                   help=f"runs per compiled vmap call (memory ~6 MB per run for 40 s at "
-                   f"1 kHz, float32) [{DEFAULT_CHUNK}]")
+    p.add_argument("--chunk", type=_int_option("--chunk", 1), default=None,
+                   help=f"runs per compiled vmap call, split over the devices (memory ~6 MB "
+                   f"per run for 40 s at 1 kHz, float32) [{DEFAULT_CHUNK} per device]")
     p.add_argument("--settle-time", type=_float_option("--settle-time"), default=5.0,
                    help="start of the window of the *_settled metrics, s, 0 <= it < "
                    "--t-final [5]")
@@ -833,7 +839,7 @@ class Setup:
     dt: float
     control_period: float | None
     settle_time: float
-    chunk: int
+    chunk: int | None  # None: DEFAULT_CHUNK per device
     n_samples: int
     gains_path: str | None
     devices: int | None = None  # --devices (None: all)
@@ -906,7 +912,8 @@ def config_dict(s: Setup) -> dict[str, Any]:
         "control_period_s": s.control_period if s.control_period is not None else s.dt,
         "control_samples": s.n_samples,
         "settle_time_s": s.settle_time,
-        "chunk": min(s.chunk, s.n),
+        # As asked (None: DEFAULT_CHUNK per device); "throughput" has the chunk used.
+        "chunk": None if s.chunk is None else min(s.chunk, s.n),
         "dtype": str(jnp.result_type(float)),
         "nominal": {k: float(v) for k, v in s.nominal.as_dict().items()},
         "divergence_bound": dataclasses.asdict(DivergenceBound()),
@@ -955,7 +962,8 @@ def main(argv: list[str] | None = None) -> int:
     if writer:
         print(f"{PROG}: scenario {s.scenario.name!r}, reference {s.reference_name!r}, "
               f"n = {s.n}, seed = {s.seed}, t_final = {s.t_final:g} s, dt = {s.dt:g} s, "
-              f"chunk = {min(s.chunk, s.n)}{split}", flush=True)
+              f"chunk = {min(s.chunk or DEFAULT_CHUNK * dev['devices'], s.n)}{split}",
+              flush=True)
     results = run_setup(s, progress=writer)
     if not writer:
         return 0
@@ -1018,4 +1026,7 @@ def cli(argv: list[str] | None = None, prog: str = PROG, entry: Any = None) -> i
 
 
 if __name__ == "__main__":
+    from wmrjax.sharding import cpu_device_per_core
+
+    cpu_device_per_core()  # as a program only: an importing process keeps its devices
     sys.exit(cli())

@@ -734,4 +734,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
+    from wmrjax.sharding import cpu_device_per_core
+
+    cpu_device_per_core()  # as a program only: an importing process keeps its devices
     sys.exit(run_cli(main, None, PROG))

@@ -274,9 +274,9 @@ def figure_hist(out: Path, results: dict[str, EnsembleResult]) -> str:
 
 
 # ------------------------------------------------------------------------------ driver
-def run_reproduction(n: int, seed: int = 0, *, chunk: int = 128, t_final: float = T_FINAL,
-                     dt: float = DT, settle_time: float = SETTLE, progress: bool = True,
-                     full_nominal: bool = True) -> dict[str, Any]:
+def run_reproduction(n: int, seed: int = 0, *, chunk: int | None = None,
+                     t_final: float = T_FINAL, dt: float = DT, settle_time: float = SETTLE,
+                     progress: bool = True, full_nominal: bool = True) -> dict[str, Any]:
     """Nominal runs and the ``paper`` ensemble of FL, SMC (sign) and FSMC (exact) with
     default gains, and the claims. Returns a dict with ``entries``, ``nominal`` (per
     controller metrics of one nominal run), ``nominal_traj``, ``paper`` (per controller
@@ -314,7 +314,7 @@ ABLATION_METRICS = (("rms_pos_settled", "median RMS error t>=5 s [mm]", 1e3),
                     ("chattering_index", "median chattering [N m/s]", 1.0))
 
 
-def run_ablations(entries: dict[str, Any], keys: Any, *, chunk: int = 128,
+def run_ablations(entries: dict[str, Any], keys: Any, *, chunk: int | None = None,
                   t_final: float = T_FINAL, dt: float = DT, settle_time: float = SETTLE,
                   progress: bool = True) -> dict[str, dict[str, dict[str, Any]]]:
     """Medians of a few metrics per controller on each one-component ablation of
@@ -369,8 +369,9 @@ def build_parser() -> OneLineParser:
                    f"{QUICK_N} with --quick]")
     p.add_argument("--seed", type=_int_option("--seed", 0), default=0,
                    help="keys = jax.random.split(jax.random.PRNGKey(seed), n) [0]")
-    p.add_argument("--chunk", type=_int_option("--chunk", 1), default=128,
-                   help="runs per compiled vmap call [128]")
+    p.add_argument("--chunk", type=_int_option("--chunk", 1), default=None,
+                   help="runs per compiled vmap call, split over the devices [128 per "
+                   "device]")
     p.add_argument("--quick", action="store_true",
                    help=f"a fast check: --n {QUICK_N}, no ablations")
     p.add_argument("--no-ablations", action="store_true",
@@ -489,5 +490,8 @@ def cli(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
+    from wmrjax.sharding import cpu_device_per_core
+
+    cpu_device_per_core()  # as a program only: an importing process keeps its devices
     sys.exit(cli())
 

@@ -174,37 +174,48 @@ def _wmax(x: Array, w: Array, axis: int) -> Array:
 # ------------------------------------------------------------------- position error
 
 
+def _channels_first(x: Array) -> Array:
+    """(..., N, C) -> (..., C, N). The metrics reduce along time with the channels in
+    front: XLA-CPU vectorises a reduction over a long minor axis, not over a minor axis
+    of 2 (the transpose fuses into the reduction; ~3x faster for the torque metrics)."""
+    return jnp.swapaxes(x, -1, -2)
+
+
 def _pos_error(traj: Any) -> Array:
     """``q_d - q`` (..., N, 2), m."""
     return jnp.asarray(traj.reference.q) - jnp.asarray(traj.state)[..., 0:2]
 
 
+def _pos_error_sq(traj: Any) -> Array:
+    """``|q_d - q|^2`` (..., N), m^2."""
+    e = _channels_first(_pos_error(traj))
+    return e[..., 0, :] ** 2 + e[..., 1, :] ** 2
+
+
 def rms_position_error(traj: Any, settle_time: Array = 0.0) -> Array:
     """RMS of the error norm ``|q_d - q|`` over the samples ``t_k >= settle_time``, m. (...)."""
-    e = _pos_error(traj)
-    ms = _wmean(jnp.sum(e**2, axis=-1), settle_weights(traj, settle_time), axis=-1)
+    ms = _wmean(_pos_error_sq(traj), settle_weights(traj, settle_time), axis=-1)
     return _safe_sqrt(ms)
 
 
 def max_position_error(traj: Any, settle_time: Array = 0.0) -> Array:
     """Maximum over the samples ``t_k >= settle_time`` of ``|q_d - q|``, m. Shape (...)."""
-    e = _pos_error(traj)
-    norm = _safe_sqrt(jnp.sum(e**2, axis=-1))
+    norm = _safe_sqrt(_pos_error_sq(traj))
     return _wmax(norm, settle_weights(traj, settle_time), axis=-1)
 
 
 def rms_axis_error(traj: Any, settle_time: Array = 0.0) -> Array:
     """RMS per axis of ``q_d - q`` over ``t_k >= settle_time``, m. Shape (..., 2): (X, Y)."""
-    e = _pos_error(traj)
-    w = settle_weights(traj, settle_time)[..., None]
-    return _safe_sqrt(_wmean(e**2, w, axis=-2))
+    e = _channels_first(_pos_error(traj))
+    w = settle_weights(traj, settle_time)[..., None, :]
+    return _safe_sqrt(_wmean(e**2, w, axis=-1))
 
 
 def max_axis_error(traj: Any, settle_time: Array = 0.0) -> Array:
     """Maximum per axis of ``|X_d - X|``, ``|Y_d - Y|`` over ``t_k >= settle_time``, m. (..., 2)."""
-    e = _pos_error(traj)
-    w = settle_weights(traj, settle_time)[..., None]
-    return _wmax(jnp.abs(e), w, axis=-2)
+    e = _channels_first(_pos_error(traj))
+    w = settle_weights(traj, settle_time)[..., None, :]
+    return _wmax(jnp.abs(e), w, axis=-1)
 
 
 # -------------------------------------------------------------------- heading error
@@ -246,14 +257,14 @@ def _torque(traj: Any) -> Array:
 
 def rms_torque(traj: Any, settle_time: Array = 0.0) -> Array:
     """RMS per wheel of ``(T_R, T_L)`` over ``t_k >= settle_time``, N m. Shape (..., 2)."""
-    w = settle_weights(traj, settle_time)[..., None]
-    return _safe_sqrt(_wmean(_torque(traj) ** 2, w, axis=-2))
+    w = settle_weights(traj, settle_time)[..., None, :]
+    return _safe_sqrt(_wmean(_channels_first(_torque(traj)) ** 2, w, axis=-1))
 
 
 def peak_torque(traj: Any, settle_time: Array = 0.0) -> Array:
     """Maximum per wheel of ``|T_R|``, ``|T_L|`` over ``t_k >= settle_time``, N m. (..., 2)."""
-    w = settle_weights(traj, settle_time)[..., None]
-    return _wmax(jnp.abs(_torque(traj)), w, axis=-2)
+    w = settle_weights(traj, settle_time)[..., None, :]
+    return _wmax(jnp.abs(_channels_first(_torque(traj))), w, axis=-1)
 
 
 def torque_total_variation(traj: Any, settle_time: Array = 0.0) -> Array:
@@ -264,12 +275,12 @@ def torque_total_variation(traj: Any, settle_time: Array = 0.0) -> Array:
     jumps between two samples of the window count, divided by the window's length
     (``Δ`` times its number of samples). Needs N >= 2.
     """
-    T = _torque(traj)
+    T = _channels_first(_torque(traj))  # (..., 2, N)
     t = _times(traj)
     dt = _period(t)
     w = settle_weights(traj, settle_time)
-    pair = (w[..., 1:] * w[..., :-1])[..., None]
-    jumps = jnp.sum(pair * jnp.abs(jnp.diff(T, axis=-2)), axis=-2)
+    pair = (w[..., 1:] * w[..., :-1])[..., None, :]
+    jumps = jnp.sum(pair * jnp.abs(jnp.diff(T, axis=-1)), axis=-1)
     n_in = jnp.sum(w, axis=-1)
     duration = (n_in * dt)[..., None]
     has = duration > 0
@@ -317,7 +328,7 @@ def high_frequency_power_fraction(
     t = _times(traj)
     n = t.shape[-1]
     dt = _period(t)
-    x = jnp.swapaxes(_torque(traj), -1, -2)  # (..., 2, N)
+    x = _channels_first(_torque(traj))  # (..., 2, N)
     w = settle_weights(traj, settle_time)[..., None, :]  # (..., 1, N)
     mean = _wmean(x, w, axis=-1)
     x = (x - mean[..., None]) * w
