@@ -123,18 +123,24 @@ def test_gradient_under_vmap_equals_per_point_gradients():
     def scalar(si, di, t):
         return PAPER.smooth(si, di, temperature=t)
 
-    loop = np.array([[float(g) for g in jax.grad(scalar, argnums=(0, 1, 2))(a, b, 0.05)]
-                     for a, b in zip(s, d)])
-    rev = jax.vmap(jax.grad(scalar, argnums=(0, 1, 2)), in_axes=(0, 0, None))(s, d, 0.05)
-    fwd = jax.vmap(jax.jacfwd(scalar, argnums=(0, 1, 2)), in_axes=(0, 0, None))(s, d, 0.05)
-    per_member_tau = jax.vmap(jax.grad(scalar, argnums=(0, 1, 2)))(s, d, jnp.full(24, 0.05))
-    xy_only = jax.vmap(jax.grad(scalar, argnums=(0, 1)), in_axes=(0, 0, None))(s, d, 0.05)
+    # Point by point: one jitted (unbatched) gradient called in a Python loop.
+    one = jax.jit(jax.grad(scalar, argnums=(0, 1, 2)))
+    loop = np.array([[float(g) for g in one(a, b, 0.05)] for a, b in zip(s, d)])
+    # Jitted, as used (eagerly, each op of the engine would be dispatched on its own).
+    rev = jax.jit(jax.vmap(jax.grad(scalar, argnums=(0, 1, 2)), in_axes=(0, 0, None)))(
+        s, d, 0.05)
+    fwd = jax.jit(jax.vmap(jax.jacfwd(scalar, argnums=(0, 1, 2)), in_axes=(0, 0, None)))(
+        s, d, 0.05)
+    per_member_tau = jax.jit(jax.vmap(jax.grad(scalar, argnums=(0, 1, 2))))(
+        s, d, jnp.full(24, 0.05))
+    xy_only = jax.jit(jax.vmap(jax.grad(scalar, argnums=(0, 1)), in_axes=(0, 0, None)))(
+        s, d, 0.05)
     for got in (rev, fwd, per_member_tau):
         np.testing.assert_allclose(np.stack(got, -1), loop, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(np.stack(xy_only, -1), loop[:, :2], rtol=1e-12, atol=1e-12)
     # nested vmap (e.g. an ensemble inside a population) folds both batch axes
-    nested = jax.vmap(jax.vmap(jax.grad(scalar, argnums=(0, 1)), in_axes=(0, 0, None)),
-                      in_axes=(0, 0, None))(s.reshape(4, 6), d.reshape(4, 6), 0.05)
+    nested = jax.jit(jax.vmap(jax.vmap(jax.grad(scalar, argnums=(0, 1)), in_axes=(0, 0, None)),
+                              in_axes=(0, 0, None)))(s.reshape(4, 6), d.reshape(4, 6), 0.05)
     np.testing.assert_allclose(np.stack(nested, -1).reshape(24, 2), loop[:, :2], rtol=1e-12,
                                atol=1e-12)
 

@@ -216,3 +216,30 @@ def test_sigint_stops_cleanly_after_saving(tmp_path):
     state = load_checkpoint(out / "checkpoint.pkl")
     assert state["iteration"] >= 1
     assert not (out / "gains.json").exists()
+
+
+def test_random_search_keeps_its_incumbent_on_common_keys(tmp_path):
+    """Random search: each generation's winner is chosen among the incumbent and the new
+    candidates on the *same* keys, and ``best_cost`` is the winner's cost on that batch
+    (recomputed here independently)."""
+    import numpy as np
+
+    from tuning.optimise import _Quiet, run_blackbox
+
+    c = _config("--ctrl", "fl", "--method", "random", "--horizon", "0.2", "--batch", "2",
+                "--popsize", "3", "--budget", "16", "--heldout", "2", "--eval-every", "99")
+    tu = Tuner(c)
+    norms = tu.norms()
+    state = {"config": c, "iteration": 0, "rollouts": 0, "history": [], "heldout_curve": [],
+             "z": dict(tu.z0), "norms": norms, "wall_s": 0.0}
+    for it in range(2):
+        before = {k: np.asarray(v) for k, v in state["z"].items()}
+        tu.config["budget"] = 8 * (it + 1)  # one more generation of (3 + 1) x 2 rollouts
+        state = run_blackbox(tu, state, tmp_path, _Quiet())
+        z = {k: np.asarray(v)[None] for k, v in state["z"].items()}
+        again = float(np.asarray(tu.population_cost(z, tu.batch_keys(it), norms))[0])
+        assert state["best_cost"] == pytest.approx(again, rel=1e-9)
+        z_prev = {k: v[None] for k, v in before.items()}
+        prev = float(np.asarray(tu.population_cost(z_prev, tu.batch_keys(it), norms))[0])
+        assert state["best_cost"] <= prev + 1e-12  # the incumbent can only be beaten
+    assert state["rollouts"] == 2 * 4 * 2  # (popsize + incumbent) x batch, 2 generations

@@ -205,11 +205,12 @@ def bench_compile(quick: bool) -> list[dict[str, Any]]:
     t0 = time.perf_counter()
     jax.block_until_ready(W.rollout(controller, g, params, ref, t_final=T_FINAL, dt=1e-3).state)
     rows.append(_row("compile+run first FSMC rollout (40 s)", time.perf_counter() - t0, "s"))
-    before = _rollout._cache_size()
+    cache_size: Any = _rollout._cache_size  # type: ignore[attr-defined]
+    before = cache_size()
     for k in (0.5, 0.7):
         g2 = g.__class__(kf=k)
         W.rollout(controller, g2, params.replace(M=9.0 + k), ref, t_final=T_FINAL, dt=1e-3)
-    rows.append(_row("recompilations after new gains/params", _rollout._cache_size() - before,
+    rows.append(_row("recompilations after new gains/params", cache_size() - before,
                      "programs", note="must be 0"))
     tu = _tuner("fsmc", 4, 4.0 if quick else T_FINAL, "reverse")
     t0 = time.perf_counter()

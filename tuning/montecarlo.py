@@ -32,7 +32,10 @@ bit), not always to the bit.
 Devices and hosts (see ``docs/scaling.md``): the runs of each chunk are split over every
 device JAX sees (all GPUs / TPU cores, and every process's devices when started with
 ``--coordinator HOST:PORT --num-processes N --process-id I``, see
-:mod:`wmrjax.distributed`), or over the first ``--devices N``. The chunk is rounded up to
+:mod:`wmrjax.distributed`), or over the first ``--devices N``; run as a program on a CPU,
+it asks JAX for one device per core first (:func:`wmrjax.sharding.cpu_device_per_core`),
+since one CPU device keeps only one core busy. The chunk (default :data:`DEFAULT_CHUNK`
+runs per device) is rounded up to
 a multiple of the device count; device ``d`` simulates its ``chunk / devices`` keys with
 the single-device program (``shard_map``), so every run's metrics are those of one device
 running ``chunk / devices`` runs per call (the same bits; other widths agree to rounding),
@@ -77,7 +80,7 @@ from typing import Any
 
 import numpy as np
 
-from wmrjax.cli import OneLineParser, run_cli
+from wmrjax.cli import OneLineParser, integer, number, run_cli
 
 __all__ = [
     "DEFAULT_CHUNK",
@@ -727,35 +730,6 @@ def make_figures(out: Path, trajs: Mapping[str, Any], results: Mapping[str, Ense
 
 
 # ------------------------------------------------------------------------------ CLI
-def _int_option(option: str, minimum: int):
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(
-                f"{option}={text!r} is not an integer; allowed: an integer >= {minimum}"
-            ) from None
-        if value < minimum:
-            raise argparse.ArgumentTypeError(
-                f"{option}={value} is not allowed; allowed: an integer >= {minimum}")
-        return value
-
-    return parse
-
-
-def _float_option(option: str):
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{option}={text!r} is not a number") from None
-        if not math.isfinite(value):
-            raise argparse.ArgumentTypeError(f"{option}={text!r} must be finite")
-        return value
-
-    return parse
-
-
 def tracking_controllers() -> list[str]:
     """Registry names of the controllers that track a reference (``torque`` does not)."""
     from wmrjax.controllers import CONTROLLERS
@@ -784,24 +758,24 @@ def build_parser() -> OneLineParser:
                    help="comma-separated controllers (fl, smc, fsmc) [fl,smc,fsmc]")
     p.add_argument("--scenario", default="paper",
                    help="built-in scenario name or a .toml/.json scenario file [paper]")
-    p.add_argument("--n", type=_int_option("--n", 1), default=1000,
+    p.add_argument("--n", type=integer("--n", 1), default=1000,
                    help="number of runs (>= 1) [1000]")
-    p.add_argument("--seed", type=_int_option("--seed", 0), default=0,
+    p.add_argument("--seed", type=integer("--seed", 0), default=0,
                    help="seed of jax.random.PRNGKey; keys = split(PRNGKey(seed), n) [0]")
     p.add_argument("--gains", help="gains file of tuning.optimise (wmrjax-gains/1): its "
                    "controllers override the defaults of those names")
     p.add_argument("--reference", default="paper",
                    help="reference path: paper (eq. 34), circle, figure8 [paper]")
-    p.add_argument("--t-final", type=_float_option("--t-final"), default=40.0,
+    p.add_argument("--t-final", type=number("--t-final"), default=40.0,
                    help="horizon, s [40]")
-    p.add_argument("--dt", type=_float_option("--dt"), default=1e-3,
+    p.add_argument("--dt", type=number("--dt"), default=1e-3,
                    help="RK4 step, s [0.001]")
-    p.add_argument("--control-period", type=_float_option("--control-period"), default=None,
+    p.add_argument("--control-period", type=number("--control-period"), default=None,
                    help="controller sample period, s, a whole multiple of --dt [= dt]")
-    p.add_argument("--chunk", type=_int_option("--chunk", 1), default=None,
+    p.add_argument("--chunk", type=integer("--chunk", 1), default=None,
                    help=f"runs per compiled vmap call, split over the devices (memory ~6 MB "
                    f"per run for 40 s at 1 kHz, float32) [{DEFAULT_CHUNK} per device]")
-    p.add_argument("--settle-time", type=_float_option("--settle-time"), default=5.0,
+    p.add_argument("--settle-time", type=number("--settle-time"), default=5.0,
                    help="start of the window of the *_settled metrics, s, 0 <= it < "
                    "--t-final [5]")
     p.add_argument("--switch", default=None,
@@ -809,7 +783,7 @@ def build_parser() -> OneLineParser:
                    "[sign, the paper's eq. 16]")
     p.add_argument("--engine", default=None,
                    help="FSMC fuzzy engine when not from --gains: exact or smooth [exact]")
-    p.add_argument("--n-paths", type=_int_option("--n-paths", 0), default=32,
+    p.add_argument("--n-paths", type=integer("--n-paths", 0), default=32,
                    help="runs re-simulated with full trajectories for the figures [32]")
     p.add_argument("--no-figures", action="store_true", help="write no figures")
     p.add_argument("--x64", action="store_true", help="compute in float64 (default float32)")

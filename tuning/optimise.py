@@ -13,7 +13,9 @@ with ``vmap`` and steps the gains:
   fuzzy engine) with a temperature annealed geometrically; every reported evaluation
   uses the exact controller.
 * ``--method cmaes``: CMA-ES (the ``cma`` package) on the same parametrisation, cost,
-  batches and held-out set, exact controller; ``--method random``: random search.
+  batches and held-out set, exact controller; ``--method random``: random search (the
+  incumbent runs again beside each generation's candidates on the same keys, so it is
+  kept or replaced on common random numbers).
 
 Held-out evaluation: ``--heldout`` realisations drawn from a key stream never used in
 training; before/after metrics and the cost-vs-rollouts curve are computed there.
@@ -472,7 +474,7 @@ def run_blackbox(tuner: Tuner, state: dict[str, Any], out: Path,
     if c["method"] == "cmaes":
         import cma
 
-        es = state.get("es")
+        es: Any = state.get("es")
         if es is None:
             es = cma.CMAEvolutionStrategy(x0, 0.5, {"popsize": pop, "seed": c["seed"] + 1,
                                                     "verbose": -9})
@@ -480,7 +482,8 @@ def run_blackbox(tuner: Tuner, state: dict[str, Any], out: Path,
     rng = np.random.default_rng(c["seed"] + 2)
     if rng_state is not None:
         rng.bit_generator.state = rng_state
-    generations = max(1, c["budget"] // (pop * c["batch"]))
+    per_generation = (pop if c["method"] == "cmaes" else pop + 1) * c["batch"]
+    generations = max(1, c["budget"] // per_generation)
     while state["iteration"] < generations:
         it = state["iteration"]
         t_start = time.perf_counter()
@@ -488,19 +491,25 @@ def run_blackbox(tuner: Tuner, state: dict[str, Any], out: Path,
             cands = np.asarray(es.ask())
         else:  # random search: around the initial gains, +-1.5 in z (a factor ~4 in gain)
             cands = x0 + rng.uniform(-1.5, 1.5, size=(pop, x0.size))
+            # The incumbent runs again on this generation's keys, beside the candidates:
+            # comparing a candidate's cost on this batch with the incumbent's cost on an
+            # earlier batch would favour whichever drew the easier batch (winner's curse).
+            cands = np.concatenate([_flat(state["z"])[None], cands])
         zs = {k: jnp.stack([_unflat(x, tuner.z0)[k] for x in cands]) for k in tuner.z0}
         costs = np.asarray(tuner.population_cost(zs, tuner.batch_keys(it), norms), dtype=float)
         costs = np.where(np.isfinite(costs), costs, 1e6)
+        best = int(np.argmin(costs))
         if c["method"] == "cmaes":
             es.tell(list(cands), list(costs))
-        best = int(np.argmin(costs))
-        if costs[best] < state.get("best_cost", np.inf):
+            if costs[best] < state.get("best_cost", np.inf):
+                state["best_cost"] = float(costs[best])
+        else:  # the best of incumbent and candidates on common keys
             state["best_cost"] = float(costs[best])
             state["z"] = {k: np.asarray(v) for k, v in _unflat(cands[best], tuner.z0).items()}
         if c["method"] == "cmaes":
             # CMA-ES's own estimate of the optimum: its mean, not the luckiest sample.
             state["z"] = {k: np.asarray(v) for k, v in _unflat(es.mean, tuner.z0).items()}
-        state["rollouts"] += pop * c["batch"]
+        state["rollouts"] += len(cands) * c["batch"]
         row = {"iteration": it, "loss": float(np.min(costs)), "loss_mean": float(np.mean(costs)),
                "rollouts": state["rollouts"], **_gains_row(tuner, state["z"]),
                "wall_s": time.perf_counter() - t_start}

@@ -43,7 +43,6 @@ import numpy as np
 
 from tuning.montecarlo import (
     EnsembleResult,
-    _int_option,
     build_summary,
     check_out,
     controller_options,
@@ -55,7 +54,7 @@ from tuning.montecarlo import (
     resolve_controllers,
     runs_csv,
 )
-from wmrjax.cli import OneLineParser
+from wmrjax.cli import OneLineParser, integer
 
 __all__ = ["CONTROLLERS", "main", "representative_index", "run_reproduction"]
 
@@ -364,12 +363,12 @@ def build_parser() -> OneLineParser:
                       "claims of its section V (see the module docstring).")
     p.add_argument("--out", required=True, help="output directory (must be empty unless "
                    "--overwrite)")
-    p.add_argument("--n", type=_int_option("--n", 1), default=None,
+    p.add_argument("--n", type=integer("--n", 1), default=None,
                    help=f"Monte-Carlo runs of the 'paper' scenario per controller [200; "
                    f"{QUICK_N} with --quick]")
-    p.add_argument("--seed", type=_int_option("--seed", 0), default=0,
+    p.add_argument("--seed", type=integer("--seed", 0), default=0,
                    help="keys = jax.random.split(jax.random.PRNGKey(seed), n) [0]")
-    p.add_argument("--chunk", type=_int_option("--chunk", 1), default=None,
+    p.add_argument("--chunk", type=integer("--chunk", 1), default=None,
                    help="runs per compiled vmap call, split over the devices [128 per "
                    "device]")
     p.add_argument("--quick", action="store_true",

@@ -7,7 +7,7 @@ import math
 import sys
 from typing import Any, NoReturn
 
-__all__ = ["CliError", "OneLineParser", "floats", "run_cli"]
+__all__ = ["CliError", "OneLineParser", "floats", "integer", "number", "run_cli"]
 
 
 class CliError(Exception):
@@ -19,6 +19,40 @@ class OneLineParser(argparse.ArgumentParser):
 
     def error(self, message: str) -> NoReturn:
         self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def integer(option: str, minimum: int | None = None):
+    """An argparse ``type`` for one integer (``>= minimum`` if given); a bad value raises
+    ``argparse.ArgumentTypeError`` naming the option, the value and what is allowed."""
+    allowed = "an integer" if minimum is None else f"an integer >= {minimum}"
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"{option}={text!r} is not an integer; allowed: {allowed}") from None
+        if minimum is not None and value < minimum:
+            raise argparse.ArgumentTypeError(
+                f"{option}={value} is not allowed; allowed: {allowed}")
+        return value
+
+    return parse
+
+
+def number(option: str):
+    """An argparse ``type`` for one finite number."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{option}={text!r} is not a number") from None
+        if not math.isfinite(value):
+            raise argparse.ArgumentTypeError(f"{option}={text!r} must be finite")
+        return value
+
+    return parse
 
 
 def floats(option: str, count: tuple[int, ...], positive: bool = False,

@@ -27,6 +27,8 @@ import os
 from collections.abc import Mapping
 from typing import Any
 
+from wmrjax.cli import integer
+
 __all__ = [
     "ENV",
     "DistributedOptions",
@@ -60,28 +62,18 @@ def add_arguments(parser: argparse.ArgumentParser, *, devices: bool = True) -> N
     and ``--process-id`` to ``parser`` (values checked by :func:`resolve` and
     :func:`wmrjax.sharding.ensemble_mesh`)."""
     if devices:
-        parser.add_argument("--devices", type=_int_text("--devices"), default=None,
+        parser.add_argument("--devices", type=integer("--devices"), default=None,
                             help="devices the runs are split over: the first N that JAX "
                             "sees (every process's, with --coordinator) [all]")
     parser.add_argument("--coordinator", default=None,
                         help="HOST:PORT of process 0 for a multi-process (multi-host) run, "
                         f"or 'auto' to let JAX detect the cluster [${ENV['coordinator']}; "
                         "none: one process]")
-    parser.add_argument("--num-processes", type=_int_text("--num-processes"), default=None,
+    parser.add_argument("--num-processes", type=integer("--num-processes"), default=None,
                         help=f"processes of a multi-process run [${ENV['num_processes']}]")
-    parser.add_argument("--process-id", type=_int_text("--process-id"), default=None,
+    parser.add_argument("--process-id", type=integer("--process-id"), default=None,
                         help="this process's index, 0 .. num-processes - 1 "
                         f"[${ENV['process_id']}]")
-
-
-def _int_text(option: str):
-    def parse(text: str) -> int:
-        try:
-            return int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{option}={text!r} is not an integer") from None
-
-    return parse
 
 
 def _env_int(name: str, environ: Mapping[str, str]) -> int | None:

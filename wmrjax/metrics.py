@@ -257,8 +257,11 @@ def _torque(traj: Any) -> Array:
 
 def rms_torque(traj: Any, settle_time: Array = 0.0) -> Array:
     """RMS per wheel of ``(T_R, T_L)`` over ``t_k >= settle_time``, N m. Shape (..., 2)."""
-    w = settle_weights(traj, settle_time)[..., None, :]
-    return _safe_sqrt(_wmean(_channels_first(_torque(traj)) ** 2, w, axis=-1))
+    # Time-major on purpose (unlike the others): reduced channels-first, this sum came out
+    # 1 ulp apart between the 1-device and 4-device programs (XLA split it differently),
+    # which broke the bit-identity across device counts that tests/test_sharding.py checks.
+    w = settle_weights(traj, settle_time)[..., None]
+    return _safe_sqrt(_wmean(_torque(traj) ** 2, w, axis=-2))
 
 
 def peak_torque(traj: Any, settle_time: Array = 0.0) -> Array:

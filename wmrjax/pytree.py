@@ -61,7 +61,7 @@ def pytree_dataclass(cls: type[T]) -> type[T]:
         children = tuple((jax.tree_util.GetAttrKey(n), getattr(obj, n)) for n in leaf_names)
         return children, tuple(getattr(obj, n) for n in static_names)
 
-    def unflatten(aux: tuple[Any, ...], children: tuple[Any, ...]) -> Any:
+    def unflatten(aux: tuple[Any, ...], children: Any) -> Any:
         obj = object.__new__(cls)
         for n, v in zip(leaf_names, children):
             object.__setattr__(obj, n, v)

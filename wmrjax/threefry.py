@@ -59,14 +59,15 @@ def _threefry2x32(k0: Array, k1: Array, x0: Array, x1: Array) -> tuple[Array, Ar
 
 def _threefry_key_words(key: Array) -> tuple[Array, Array] | None:
     """The two key words, or ``None`` when this module cannot reproduce ``jax.random``."""
-    if not jax.config.jax_threefry_partitionable:
+    config: Any = jax.config  # its flags are dynamic attributes (unknown to type checkers)
+    if not config.jax_threefry_partitionable:
         return None
     if jnp.issubdtype(key.dtype, jax.dtypes.prng_key):
         if str(jax.random.key_impl(key)) not in ("threefry2x32", "fry"):
             return None
         data = jax.random.key_data(key)
     else:
-        if jax.config.jax_default_prng_impl != "threefry2x32":
+        if config.jax_default_prng_impl != "threefry2x32":
             return None
         data = jnp.asarray(key)
     if data.shape != (2,) or data.dtype != jnp.uint32:
