@@ -95,7 +95,10 @@ def bench_fuzzy(quick: bool) -> list[dict[str, Any]]:
 
 
 # (b) -----------------------------------------------------------------------------------
-def _rollout_fn(ctrl: str, batch: int | None, t_final: float, **options: Any) -> Any:
+def _rollout_fn(ctrl: str, batch: int | None, t_final: float, *, sharded: bool = False,
+                **options: Any) -> Any:
+    """``(controller, fn)`` with ``fn(gains)`` running ``batch`` rollouts (``None``: one)
+    under ``jit``; ``sharded``: the batch split over every device (``shard_map``)."""
     controller = get_controller(ctrl, **options)
     params = W.RobotParams()
     ref = W.paper_reference(params)
@@ -109,7 +112,18 @@ def _rollout_fn(ctrl: str, batch: int | None, t_final: float, **options: Any) ->
 
     if batch is None:
         return controller, jax.jit(lambda g: one(offsets[0], g))
-    return controller, jax.jit(lambda g: jax.vmap(one, in_axes=(0, None))(offsets, g))
+    if not sharded:
+        return controller, jax.jit(lambda g: jax.vmap(one, in_axes=(0, None))(offsets, g))
+    from jax.sharding import PartitionSpec as P
+
+    from wmrjax.sharding import AXIS, ensemble_mesh, runs_sharded, shard_runs
+
+    mesh = ensemble_mesh()
+    placed = shard_runs(np.asarray(offsets), mesh)
+    body = runs_sharded(lambda o, g: jax.vmap(one, in_axes=(0, None))(o, g), mesh,
+                        (P(AXIS), P()), P(AXIS))
+    jitted = jax.jit(body)
+    return controller, lambda g: jitted(placed, g)
 
 
 def bench_rollout(quick: bool) -> list[dict[str, Any]]:
@@ -130,7 +144,9 @@ def bench_rollout(quick: bool) -> list[dict[str, Any]]:
         nb_rate = n / t
         rows.append(_row("peer numba scalar SMC loop (one core)", nb_rate, "steps/s"))
     batches = [None, 64, 1024] if quick else [None, 64, 1024, 8192]
-    for ctrl, opts in (("fl", {}), ("smc", {"switch": "sign"}), ("fsmc", {"engine": "exact"})):
+    runs: tuple[tuple[str, dict[str, Any]], ...] = (
+        ("fl", {}), ("smc", {"switch": "sign"}), ("fsmc", {"engine": "exact"}))
+    for ctrl, opts in runs:
         for b in batches:
             if quick and b == 1024 and ctrl != "fsmc":
                 continue
@@ -141,6 +157,17 @@ def bench_rollout(quick: bool) -> list[dict[str, Any]]:
             rate = (b or 1) * n / t
             peer, pv = ("numba scalar loop", nb_rate) if b is None else ("NumPy batch", np_rate)
             rows.append(_row(f"rollout {ctrl} batch {b or 1}", rate, "steps/s", peer, pv))
+    n_dev = jax.device_count()
+    if n_dev > 1:
+        # The same batch split over every device: on a CPU one device per core
+        # (cpu_device_per_core), against two numba loops, i.e. one per core.
+        controller, fn = _rollout_fn("fsmc", 1024, t_final, sharded=True, engine="exact")
+        g = controller.default_gains()
+        jax.block_until_ready(fn(g))
+        t = _best(lambda: fn(g), 3)
+        rows.append(_row(f"rollout fsmc batch 1024 over {n_dev} devices", 1024 * n / t,
+                         "steps/s", f"{n_dev} x numba scalar loop",
+                         n_dev * nb_rate if nb_rate else None))
     return rows
 
 
@@ -292,4 +319,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
+    from wmrjax.sharding import cpu_device_per_core
+
+    cpu_device_per_core()  # one CPU device per core, as the other programs
     sys.exit(main())
