@@ -175,9 +175,10 @@ def _wmax(x: Array, w: Array, axis: int) -> Array:
 
 
 def _channels_first(x: Array) -> Array:
-    """(..., N, C) -> (..., C, N). The metrics reduce along time with the channels in
+    """(..., N, C) -> (..., C, N). Most metrics reduce along time with the channels in
     front: XLA-CPU vectorises a reduction over a long minor axis, not over a minor axis
-    of 2 (the transpose fuses into the reduction; ~3x faster for the torque metrics)."""
+    of 2 (the transpose fuses into the reduction). Measured: 3x on a bare sum of squares
+    of (N, 2) torques per run; about 10 % on the whole of :func:`summarise`."""
     return jnp.swapaxes(x, -1, -2)
 
 
