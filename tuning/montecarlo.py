@@ -107,6 +107,12 @@ PROG = "python -m tuning.montecarlo"
 #: steps/s at 64 per device, 3.1 M at 128).
 DEFAULT_CHUNK = 128
 
+
+def chunk_for(chunk: int | None, devices: int) -> int:
+    """The runs per compiled call asked for: ``chunk``, or ``None`` for
+    :data:`DEFAULT_CHUNK` per device."""
+    return DEFAULT_CHUNK * devices if chunk is None else chunk
+
 #: Static options each controller gets unless a gains file says otherwise: SMC with the
 #: paper's sign law (eq. 16), FSMC with the exact Mamdani engine.
 DEFAULT_OPTIONS: dict[str, dict[str, Any]] = {
@@ -426,9 +432,7 @@ def ensemble_metrics(controller: Any, gains: Any, scenario: Any, keys: Any, nomi
     if mesh is None:
         mesh = ensemble_mesh(devices)
     n_dev = int(mesh.size)
-    if chunk is None:
-        chunk = DEFAULT_CHUNK * n_dev
-    c = pad_to_multiple(int(min(chunk, n)), n_dev)
+    c = pad_to_multiple(int(min(chunk_for(chunk, n_dev), n)), n_dev)
     # Shared inputs go to every device once (the AOT executable wants them placed).
     gains, nominal, reference = replicate((gains, nominal, reference), mesh)
     fn = make_chunk_fn(controller, scenario, nominal, reference, t_final=t_final, dt=dt,
@@ -936,7 +940,7 @@ def main(argv: list[str] | None = None) -> int:
     if writer:
         print(f"{PROG}: scenario {s.scenario.name!r}, reference {s.reference_name!r}, "
               f"n = {s.n}, seed = {s.seed}, t_final = {s.t_final:g} s, dt = {s.dt:g} s, "
-              f"chunk = {min(s.chunk or DEFAULT_CHUNK * dev['devices'], s.n)}{split}",
+              f"chunk = {min(chunk_for(s.chunk, dev['devices']), s.n)}{split}",
               flush=True)
     results = run_setup(s, progress=writer)
     if not writer:

@@ -61,7 +61,9 @@ bit-identical realisations, and scenarios that share a component give that compo
 *identically* for the same key (common random numbers: the plant drawn by
 ``params_only`` equals the plant drawn by ``paper``). Components whose magnitudes are
 all zero are exact zeros (nothing is drawn). Runs of an ensemble use different keys
-(``jax.random.split``), hence independent draws.
+(``jax.random.split``), hence independent draws. The Gaussian draws (measurement noise,
+the disturbance filter's input) come from :func:`wmrjax.threefry.normal`: the bits of
+``jax.random.normal``, several times faster on CPU.
 
 ``sample`` compiles once per (scenario, n_ctrl, control_period) and then runs from the
 cache; inside a caller's ``jit`` / ``vmap`` it is simply traced in.
