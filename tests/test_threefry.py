@@ -9,7 +9,8 @@ import pytest
 
 from wmrjax import threefry as TF
 
-SHAPES = [(), (1,), (7,), (1000, 5), (13, 2), (3, 4, 5), (0,), (0, 5)]
+# (7001, 5) and (20003, 2): more than one block of normal(), the last one partial.
+SHAPES = [(), (1,), (7,), (1000, 5), (13, 2), (3, 4, 5), (0,), (0, 5), (7001, 5), (20003, 2)]
 
 
 def _same(a, b):
@@ -46,8 +47,8 @@ def test_bits_equal_jax_random(width, dtype):
 
 def test_vmap_over_keys_and_typed_keys():
     keys = jax.random.split(jax.random.PRNGKey(0), 9)
-    ours = jax.jit(jax.vmap(lambda k: TF.normal(k, (400, 5))))(keys)
-    ref = jax.jit(jax.vmap(lambda k: jax.random.normal(k, (400, 5))))(keys)
+    ours = jax.jit(jax.vmap(lambda k: TF.normal(k, (4000, 5))))(keys)  # blocked
+    ref = jax.jit(jax.vmap(lambda k: jax.random.normal(k, (4000, 5))))(keys)
     _same(ours, ref)
     typed = jax.random.key(5)
     _same(jax.jit(lambda k: TF.normal(k, (33,)))(typed),

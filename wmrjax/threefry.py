@@ -83,37 +83,23 @@ def _check_shape(shape: Any) -> tuple[int, ...]:
     return shape
 
 
-def random_bits(key: Array, shape: tuple[int, ...], width: int = 32) -> Array:
-    """Uniform random bits, ``uint32`` (``width=32``) or ``uint64`` (``width=64``), equal to
-    ``jax.random.bits(key, shape, dtype)``."""
-    shape = _check_shape(shape)
-    if width not in (32, 64):
-        raise ValueError(f"width={width!r} is not allowed; allowed: 32 or 64")
-    words = _threefry_key_words(key)
-    dtype = jnp.uint32 if width == 32 else jnp.uint64
-    if words is None:
-        return jax.random.bits(key, shape, dtype)
-    # Partitionable Threefry: element i (row-major) hashes the 64-bit counter i = (0, i).
-    # Flat, reshaped at the end: see normal() on small minor dimensions.
-    count = jax.lax.iota(jnp.uint32, math.prod(shape))
-    hi, lo = _threefry2x32(words[0], words[1], jnp.zeros_like(count), count)
+def _bits_flat(words: tuple[Array, Array], first: Array, count: int, width: int) -> Array:
+    """Bits of the flat elements ``first .. first + count - 1``, shape (count,).
+
+    Partitionable Threefry: element ``i`` (row-major) hashes the 64-bit counter ``(0, i)``.
+    """
+    counter = jax.lax.iota(jnp.uint32, count) + jnp.asarray(first, jnp.uint32)
+    hi, lo = _threefry2x32(words[0], words[1], jnp.zeros_like(counter), counter)
     if width == 32:
-        return (hi ^ lo).reshape(shape)
-    return ((hi.astype(jnp.uint64) << np.uint64(32)) | lo.astype(jnp.uint64)).reshape(shape)
+        return hi ^ lo
+    return (hi.astype(jnp.uint64) << np.uint64(32)) | lo.astype(jnp.uint64)
 
 
-def uniform(key: Array, shape: tuple[int, ...], dtype: Any = float, minval: Any = 0.0,
-            maxval: Any = 1.0) -> Array:
-    """Uniform on ``[minval, maxval)``, equal to ``jax.random.uniform`` (float32 or 64)."""
-    dtype = jnp.dtype(jax.dtypes.canonicalize_dtype(dtype))
-    if dtype not in (jnp.dtype(jnp.float32), jnp.dtype(jnp.float64)):
-        raise ValueError(f"dtype={dtype} is not allowed; allowed: float32 or float64")
-    shape = _check_shape(shape)
-    if _threefry_key_words(key) is None:
-        return jax.random.uniform(key, shape, dtype, minval, maxval)
+def _uniform_flat(words: tuple[Array, Array], first: Array, count: int, dtype: Any,
+                  minval: Any, maxval: Any) -> Array:
     finfo = jnp.finfo(dtype)
     nbits, nmant = finfo.bits, finfo.nmant
-    bits = random_bits(key, (math.prod(shape),), nbits)
+    bits = _bits_flat(words, first, count, nbits)
     uint = bits.dtype
     # As jax.random: random mantissa under the exponent of 1.0, giving [1, 2), minus 1.
     one = np.array(1.0, dtype).view(uint)
@@ -121,19 +107,71 @@ def uniform(key: Array, shape: tuple[int, ...], dtype: Any = float, minval: Any 
     floats = jax.lax.bitcast_convert_type(float_bits, dtype) - jnp.array(1.0, dtype)
     lo = jnp.asarray(minval, dtype)
     hi = jnp.asarray(maxval, dtype)
-    return jnp.maximum(lo, floats * (hi - lo) + lo).reshape(shape)
+    return jnp.maximum(lo, floats * (hi - lo) + lo)
+
+
+def _normal_flat(words: tuple[Array, Array], first: Array, count: int, dtype: Any) -> Array:
+    # jax.random.normal: sqrt(2) erfinv(u), u uniform on (nextafter(-1, 0), 1).
+    lo = np.nextafter(np.array(-1.0, dtype), np.array(0.0, dtype), dtype=dtype)
+    u = _uniform_flat(words, first, count, dtype, lo, np.array(1.0, dtype))
+    return jnp.asarray(np.sqrt(2), dtype) * jax.lax.erf_inv(u)
+
+
+def _float_dtype(dtype: Any) -> Any:
+    dtype = jnp.dtype(jax.dtypes.canonicalize_dtype(dtype))
+    if dtype not in (jnp.dtype(jnp.float32), jnp.dtype(jnp.float64)):
+        raise ValueError(f"dtype={dtype} is not allowed; allowed: float32 or float64")
+    return dtype
+
+
+def random_bits(key: Array, shape: tuple[int, ...], width: int = 32) -> Array:
+    """Uniform random bits, ``uint32`` (``width=32``) or ``uint64`` (``width=64``), equal to
+    ``jax.random.bits(key, shape, dtype)``."""
+    shape = _check_shape(shape)
+    if width not in (32, 64):
+        raise ValueError(f"width={width!r} is not allowed; allowed: 32 or 64")
+    words = _threefry_key_words(key)
+    if words is None:
+        return jax.random.bits(key, shape, jnp.uint32 if width == 32 else jnp.uint64)
+    return _bits_flat(words, 0, math.prod(shape), width).reshape(shape)
+
+
+def uniform(key: Array, shape: tuple[int, ...], dtype: Any = float, minval: Any = 0.0,
+            maxval: Any = 1.0) -> Array:
+    """Uniform on ``[minval, maxval)``, equal to ``jax.random.uniform`` (float32 or 64)."""
+    dtype = _float_dtype(dtype)
+    shape = _check_shape(shape)
+    words = _threefry_key_words(key)
+    if words is None:
+        return jax.random.uniform(key, shape, dtype, minval, maxval)
+    return _uniform_flat(words, 0, math.prod(shape), dtype, minval, maxval).reshape(shape)
+
+
+#: Elements per block of :func:`normal`'s loop (a multiple of every small minor dimension).
+BLOCK = 2**14
 
 
 def normal(key: Array, shape: tuple[int, ...], dtype: Any = float) -> Array:
-    """Standard normal draws, equal to ``jax.random.normal(key, shape, dtype)``."""
-    dtype = jnp.dtype(jax.dtypes.canonicalize_dtype(dtype))
+    """Standard normal draws, equal to ``jax.random.normal(key, shape, dtype)``.
+
+    More than :data:`BLOCK` elements are drawn in flat blocks of that many, one block per
+    iteration of a ``lax.map``. Why: XLA fuses an elementwise producer into its consumer
+    and loops over the consumer's shape; for the scenarios' ``(N, 5)`` noise (and the
+    ``(N, batch, 5)`` the closed-loop scan reads under ``vmap``) that loop has a minor
+    dimension of 5, which XLA-CPU does not vectorise: hash + erfinv ran ~7x slower than
+    on a flat array (``optimization_barrier`` did not stop the fusion; a loop's output is
+    always materialised). Counters run row-major as in ``jax.random``, so the blocks hold
+    the same elements.
+    """
+    dtype = _float_dtype(dtype)
     shape = _check_shape(shape)
-    if _threefry_key_words(key) is None:
+    words = _threefry_key_words(key)
+    if words is None:
         return jax.random.normal(key, shape, dtype)
-    # jax.random.normal: sqrt(2) erfinv(u), u uniform on (nextafter(-1, 0), 1). Computed
-    # flat and reshaped at the end (the same elements: counters run row-major): with a
-    # small minor dimension such as (N, 5), XLA-CPU does not vectorise the fused
-    # hash + erfinv loop, which then runs ~7x slower.
-    lo = np.nextafter(np.array(-1.0, dtype), np.array(0.0, dtype), dtype=dtype)
-    u = uniform(key, (math.prod(shape),), dtype, lo, np.array(1.0, dtype))
-    return (jnp.asarray(np.sqrt(2), dtype) * jax.lax.erf_inv(u)).reshape(shape)
+    size = math.prod(shape)
+    if size <= BLOCK:
+        return _normal_flat(words, 0, size, dtype).reshape(shape)
+    n_blocks = -(-size // BLOCK)
+    firsts = jnp.arange(n_blocks, dtype=jnp.uint32) * np.uint32(BLOCK)
+    blocks = jax.lax.map(lambda first: _normal_flat(words, first, BLOCK, dtype), firsts)
+    return blocks.reshape(-1)[:size].reshape(shape)
