@@ -261,9 +261,11 @@ def test_cli_smoke_run_writes_summary_csv_and_figures(tmp_path):
     assert entry["n_runs"] == 3 and entry["n_diverged"] == 0
     assert set(entry["stats"]["rms_pos"]) == set(mc.STAT_NAMES)
     tp = summary["throughput"]["fl"]
-    assert tp["steps"] == 3 * 1000 and tp["steps_per_s"] > 0 and tp["chunk"] == 2
-    # As a program on a CPU it takes one device per core (wmrjax.sharding.cpu_device_per_core).
+    # As a program on a CPU it takes one device per core (wmrjax.sharding.cpu_device_per_core),
+    # and the chunk of 2 is rounded up to a multiple of the device count.
     assert tp["devices"] == len(os.sched_getaffinity(0))
+    assert tp["steps"] == 3 * 1000 and tp["steps_per_s"] > 0
+    assert tp["chunk"] == -(-2 // tp["devices"]) * tp["devices"]
     assert summary["config"]["dtype"] == "float32" and summary["config"]["n"] == 3
     rows = (out / "runs.csv").read_text().splitlines()
     assert rows[0].split(",")[:2] == ["controller", "run"] and len(rows) == 4
