@@ -69,9 +69,14 @@ def _coefficients(p: RobotParams) -> tuple[Array, Array, Array]:
     return P, K, G
 
 
-def heading_rate(params: RobotParams, theta: Array, qdot: Array) -> Array:
-    """Heading rate ``thetadot`` (rad/s) implied by the rolling constraint. ``qdot``: (..., 2)."""
-    return -(qdot[..., 0] * jnp.cos(theta) + qdot[..., 1] * jnp.sin(theta)) / params.a
+def heading_rate(params: RobotParams | PlantTerms, theta: Array, qdot: Array) -> Array:
+    """Heading rate ``thetadot`` (rad/s) implied by the rolling constraint. ``qdot``: (..., 2).
+
+    ``params`` may be the precomputed :class:`PlantTerms` (then ``* (1/a)``, no division)."""
+    along = qdot[..., 0] * jnp.cos(theta) + qdot[..., 1] * jnp.sin(theta)
+    if isinstance(params, PlantTerms):
+        return -along * params.inv_a
+    return -along / params.a
 
 
 def quasi_velocities(params: RobotParams, theta: Array, qdot: Array) -> tuple[Array, Array]:
@@ -222,7 +227,7 @@ def state_derivative(
     qdot = state[..., 3:5]
     k = params if isinstance(params, PlantTerms) else plant_terms(params)
     qddot = accelerations(k, theta, qdot, torque, disturbance)
-    thetadot = -(qdot[..., 0] * jnp.cos(theta) + qdot[..., 1] * jnp.sin(theta)) * k.inv_a
+    thetadot = heading_rate(k, theta, qdot)
     return jnp.concatenate([qdot, thetadot[..., None], qddot], -1)
 
 
