@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import socket
 import subprocess
 import sys
@@ -228,6 +229,19 @@ def _deterministic(summary: dict) -> dict:
                                   if k not in ("throughput", "machine", "total_wall_s")}))
 
 
+# The pieces of gloo's "[Gloo] Rank 2 is connected to 3 peer ranks. Expected number of
+# connected peer ranks is : 3" line. Each local device's thread prints its own, and the
+# threads' writes interleave mid-line ("[Gloo] Rank [Gloo] Rank 2 is ..."), so the lines are
+# removed piece by piece rather than matched whole.
+_GLOO_PIECES = re.compile(r"\[Gloo\]|Rank|\d+|is connected to|peer ranks\.|"
+                          r"Expected number of connected|peer ranks is :|\s")
+
+
+def _without_gloo(stdout: str) -> str:
+    """``stdout`` with gloo's connection messages (even interleaved ones) removed."""
+    return _GLOO_PIECES.sub("", stdout)
+
+
 def _two_processes(module: str, argv: list[str], outs: list[Path], devices_each: int = 2
                    ) -> list[tuple[int, str, str]]:
     """``python -m module *argv`` as two ``jax.distributed`` processes on localhost."""
@@ -249,7 +263,7 @@ def _two_processes(module: str, argv: list[str], outs: list[Path], devices_each:
     for i, (rc, _, stderr) in enumerate(results):
         assert rc == 0, (i, stderr[-4000:])
     # process 1 prints no results (only gloo's own connection lines) and writes nothing
-    assert all(ln.startswith("[Gloo]") for ln in results[1][1].splitlines()), results[1][1]
+    assert _without_gloo(results[1][1]) == "", results[1][1]
     assert not outs[1].exists()
     return results
 
@@ -363,3 +377,17 @@ def test_tuner_on_four_devices_and_two_processes_reaches_the_one_device_gains(tm
     for name in ("kp", "kd"):
         _close([last[f"{name}_X"], last[f"{name}_Y"]], list(gains[name]), path=name)
     assert (outs[0] / "checkpoint.pkl").exists() and (outs[0] / "history.csv").exists()
+
+
+def test_without_gloo_removes_interleaved_connection_lines_but_not_results():
+    """The two-process tests' check that process 1 printed nothing of its own: gloo's lines
+    from two threads, interleaved mid-line as CI once printed them, are removed; a line of
+    ours is not."""
+    line = ("[Gloo] Rank {} is connected to 3 peer ranks. Expected number of connected peer"
+            " ranks is : 3\n")
+    # what CI printed: the second thread's write landed after the first's "[Gloo] Rank "
+    interleaved = ("[Gloo] Rank " + line.format(2) + " 3" + line.format("")[len("[Gloo] Rank "):])
+    assert _without_gloo(line.format(2) + line.format(3)) == ""
+    assert _without_gloo(interleaved) == ""
+    assert _without_gloo(line.format(2) + "fl  cost 1.25\n") != ""
+    assert _without_gloo('{"best": 0.5}') != ""
