@@ -238,6 +238,39 @@ def test_hf_fraction_window_leakage_of_a_ramp():
     assert np.all(hann < 1e-7)
 
 
+def _hf_oracle(x: np.ndarray, dt: float, cutoff: float, settle: float) -> float:
+    """The documented definition, written with SciPy's periodic Hann window and NumPy's
+    rFFT: mean removed over the window, window applied, zeros before it, one-sided power."""
+    import scipy.signal
+
+    t = np.arange(len(x)) * dt
+    inside = t >= settle - dt / 100
+    seg = x[inside] - x[inside].mean()
+    full = np.zeros_like(x)
+    full[inside] = seg * scipy.signal.get_window("hann", inside.sum(), fftbins=True)
+    p = np.abs(np.fft.rfft(full)) ** 2
+    p[1:-1 if len(x) % 2 == 0 else None] *= 2.0
+    f = np.fft.rfftfreq(len(x), dt)
+    return float(p[f > cutoff].sum() / p.sum())
+
+
+@pytest.mark.parametrize("settle", [0.0, -1.0, 1.3, 2.0])
+def test_hf_fraction_equals_scipy_window_oracle(settle):
+    """Against an independent implementation, for the whole run (settle_time <= 0: the
+    window is then a constant) and for suffix windows, concrete and traced."""
+    n = 3001  # odd: no Nyquist bin
+    rng = np.random.default_rng(3)
+    x = np.cumsum(rng.normal(size=(n, 2)), axis=0) + 0.3 * rng.normal(size=(n, 2))
+    tr = make_traj(n, torque=x)
+    want = [_hf_oracle(x[:, i], DT, 5.0, settle) for i in range(2)]
+    np.testing.assert_allclose(M.high_frequency_power_fraction(tr, settle_time=settle), want,
+                               rtol=1e-10)
+    traced = jax.jit(lambda s: M.high_frequency_power_fraction(tr, settle_time=s))(settle)
+    np.testing.assert_allclose(traced, want, rtol=1e-10)
+    w = M.settle_weights(tr, settle)
+    np.testing.assert_array_equal(w, jax.jit(M.settle_weights)(tr, settle))
+
+
 def test_hf_fraction_settle_window():
     n = 4000
     t = times(n)

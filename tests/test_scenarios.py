@@ -17,6 +17,7 @@ import tomllib
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from wmrjax import threefry
 from wmrjax.params import RobotParams
 from wmrjax.scenarios import (
     PAPER,
@@ -24,6 +25,7 @@ from wmrjax.scenarios import (
     ParamSpread,
     Realisation,
     Scenario,
+    _band_limited_noise,
     _butterworth2,
     _filter_design,
     _to_toml,
@@ -261,6 +263,25 @@ def test_filter_design_matches_scipy(fc, period):
     P = scipy.linalg.solve_discrete_lyapunov(A, np.outer(B, B))
     np.testing.assert_allclose(L @ L.T, P, rtol=1e-8, atol=1e-14)
     assert gain == pytest.approx(1 / math.sqrt(P[0, 0] + d**2))
+
+
+@pytest.mark.parametrize(("n_ctrl", "fc", "period"),
+                         [(1000, 2.0, 0.001), (1000 + 37, 2.0, 0.001), (5, 20.0, 0.01),
+                          (64 * 3, 0.5, 0.01)])
+def test_band_limited_noise_equals_scipy_lfilter(n_ctrl, fc, period):
+    """The blocked recursion against SciPy's sample-by-sample filter, on the same white
+    input and the same stationary initial state: lengths that are, are not, and are less
+    than one block."""
+    key = jax.random.key(11)
+    got = np.asarray(_band_limited_noise(key, n_ctrl, period, fc, jnp.float64))
+    z = np.asarray(threefry.normal(key, (n_ctrl + 2, 2), jnp.float64))
+    _, _, _, L, gain = _filter_design(fc, period)
+    b, a = _butterworth2(fc, period)
+    x0 = z[:2].T @ L.T  # transposed direct form II: SciPy's zi is this state
+    want = np.stack([gain * scipy.signal.lfilter(b, a, z[2:, w], zi=x0[w])[0]
+                     for w in range(2)], axis=1)
+    assert got.shape == (n_ctrl, 2)
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-11)
 
 
 def test_cutoff_above_nyquist_raises():

@@ -143,9 +143,21 @@ def _period(t: Array) -> Array:
     return t[..., 1] - t[..., 0]
 
 
+def _whole_run(settle_time: Array) -> bool:
+    """True when ``settle_time`` is a concrete number <= 0: every sample is in the window
+    (sample times are ``t_k = k Δ >= 0``), which the metrics then know statically."""
+    if not is_concrete(settle_time):
+        return False
+    value = np.asarray(settle_time, dtype=float)
+    return value.ndim == 0 and bool(value <= 0.0)
+
+
 def settle_weights(traj: Any, settle_time: Array = 0.0) -> Array:
     """0/1 weights (..., N) of the samples with ``t_k >= settle_time`` (s, up to ``Δ/100``)."""
     t = _times(traj)
+    if _whole_run(settle_time):
+        # Constant ones, not a comparison per sample: XLA then drops the weights entirely.
+        return jnp.ones(t.shape, t.dtype)
     tol = _period(t)[..., None] / 100.0 if t.shape[-1] >= 2 else 0.0
     return (t >= jnp.asarray(settle_time, t.dtype) - tol).astype(t.dtype)
 
@@ -336,9 +348,15 @@ def high_frequency_power_fraction(
     w = settle_weights(traj, settle_time)[..., None, :]  # (..., 1, N)
     mean = _wmean(x, w, axis=-1)
     x = (x - mean[..., None]) * w
-    if window == "hann":
+    if window == "hann" and _whole_run(settle_time):
+        # The window spans all N samples (j = k, M = N): a constant, not a sin per sample.
+        hann = np.sin(np.pi * np.arange(n) / n) ** 2
+        x = x * jnp.asarray(hann, x.dtype)
+    elif window == "hann":
         m = jnp.sum(w, axis=-1, keepdims=True)
-        j = jnp.cumsum(w, axis=-1) - 1.0
+        # The window is a suffix of the record (t_k >= settle_time), so the position in it
+        # is j = k - (N - M): no cumulative sum needed.
+        j = jnp.arange(n, dtype=w.dtype) - (n - m)
         x = x * w * jnp.sin(jnp.pi * j / jnp.where(m > 0, m, 1.0)) ** 2
     spec = jnp.fft.rfft(x, axis=-1)
     power = jnp.real(spec) ** 2 + jnp.imag(spec) ** 2  # (..., 2, n_bins)

@@ -39,7 +39,9 @@ The four components
    where ``g_i`` is unit-variance Gaussian white noise (one sample per control period)
    passed through a 2nd-order Butterworth low-pass with −3 dB cut-off ``disturbance_cutoff``
    (Hz), discretised at ``Tc`` by the bilinear transform with pre-warping (identical to
-   ``scipy.signal.butter(2, fc, fs=1/Tc)``) and run with ``lax.scan``. The filter state
+   ``scipy.signal.butter(2, fc, fs=1/Tc)``) and run 64 samples at a time (a
+   ``lax.scan`` over block-start states and two matrix products; equal to
+   ``scipy.signal.lfilter`` up to rounding). The filter state
    starts from its *stationary* distribution, so ``g_i`` has unit variance at every
    sample, with no start-up transient. Its power falls as ``f⁻⁴`` above the cut-off (about
    3.5 % of the power lies above twice the cut-off). ``B_i = disturbance_bound`` or, when
@@ -374,23 +376,63 @@ def _filter_design(cutoff: float, period: float) -> tuple[np.ndarray, ...]:
     return A, B, np.array(d), L, np.array(1.0 / math.sqrt(var_y))
 
 
+_FILTER_BLOCK = 64
+"""Samples per block of the blocked filter recursion (:func:`_block_filter`)."""
+
+
+@functools.lru_cache(maxsize=64)
+def _block_filter(cutoff: float, period: float, block: int) -> tuple[np.ndarray, ...]:
+    """The filter of :func:`_filter_design` advanced ``block`` samples at a time, float64.
+
+    For one block of inputs ``u_0 .. u_{K-1}`` starting in state ``x``:
+    ``y = H u + O x`` and the next block starts in ``x' = A^K x + R u``, with ``H`` the
+    lower-triangular Toeplitz matrix of the impulse response (``h_0 = d``,
+    ``h_j = C A^{j-1} B``, ``C = (1, 0)``), ``O`` the rows ``C A^i`` and ``R`` the columns
+    ``A^{K-1-j} B``. Returns ``(H, O, A^K, R)``.
+    """
+    A, B, d, _, _ = _filter_design(cutoff, period)
+    powers = [np.eye(2)]
+    for _ in range(block):
+        powers.append(A @ powers[-1])
+    O = np.stack([p[0] for p in powers[:block]])  # (K, 2)
+    h = np.concatenate([[float(d)], [O[j - 1] @ B for j in range(1, block)]])
+    lag = np.arange(block)[:, None] - np.arange(block)[None, :]
+    H = np.where(lag >= 0, h[np.clip(lag, 0, None)], 0.0)  # (K, K)
+    R = np.stack([powers[block - 1 - j] @ B for j in range(block)], axis=1)  # (2, K)
+    return H, O, powers[block], R
+
+
 def _band_limited_noise(
     key: jax.Array, n_ctrl: int, period: float, cutoff: float, dtype: Any
 ) -> jax.Array:
-    """``(n_ctrl, 2)`` stationary unit-variance low-pass Gaussian noise, one column per wheel."""
-    A, B, d, L, gain = (jnp.asarray(v, dtype) for v in _filter_design(cutoff, period))
+    """``(n_ctrl, 2)`` stationary unit-variance low-pass Gaussian noise, one column per wheel.
+
+    The filter runs a block of :data:`_FILTER_BLOCK` samples per step (:func:`_block_filter`):
+    only the block-start states go through a sequential loop (n_ctrl / 64 steps), and the
+    outputs are two matrix products. Equal to the sample-by-sample recursion up to rounding
+    (tested against ``scipy.signal.lfilter``; in float32 the blocked form is the more
+    accurate of the two, as its sums are shorter), and 2-3x faster on CPU, where the
+    sample-by-sample loop is bound by its per-step overhead.
+    """
+    _, _, _, L, gain = _filter_design(cutoff, period)
+    K = _FILTER_BLOCK
+    H, O, AK, R = (jnp.asarray(v, dtype) for v in _block_filter(cutoff, period, K))
     # One draw (cheaper to compile under vmap than two): the first two rows give the
     # stationary initial state of each wheel's filter, the rest is the white input.
     z = threefry.normal(key, (n_ctrl + 2, _N_WHEEL), dtype)
-    x0 = z[:2].T @ L.T  # (wheel, state), x0 = L z per wheel
-    white = z[2:]
+    x0 = z[:2].T @ jnp.asarray(L.T, dtype)  # (wheel, state), x0 = L z per wheel
+    n_blocks = -(-n_ctrl // K)
+    # Zeros after the last input: the filter is causal, so they change no kept output.
+    white = jnp.pad(z[2:], ((0, n_blocks * K - n_ctrl), (0, 0)))
+    u = white.reshape(n_blocks, K, _N_WHEEL)
+    drive = jnp.einsum("sj,bjw->bws", R, u)  # (block, wheel, state): R u per block
 
-    def step(x: jax.Array, u: jax.Array) -> tuple[jax.Array, jax.Array]:
-        y = x[:, 0] + d * u
-        return x @ A.T + u[:, None] * B[None, :], y
+    def step(x: jax.Array, w: jax.Array) -> tuple[jax.Array, jax.Array]:
+        return x @ AK.T + w, x
 
-    _, y = jax.lax.scan(step, x0, white, unroll=8)
-    return gain * y
+    _, starts = jax.lax.scan(step, x0, drive, unroll=8)  # (block, wheel, state)
+    y = jnp.einsum("ij,bjw->biw", H, u) + jnp.einsum("is,bws->biw", O, starts)
+    return jnp.asarray(gain, dtype) * y.reshape(n_blocks * K, _N_WHEEL)[:n_ctrl]
 
 
 # ---------------------------------------------------------------------------- scenario
