@@ -39,3 +39,27 @@ def test_pytree_vmap_and_grad_reach_every_field():
     np.testing.assert_allclose(batch.M, np.linspace(5.0, 15.0, 4))
     g = jax.grad(lambda q: sum(jax.tree_util.tree_leaves(q)))(p)
     assert all(float(x) == 1.0 for x in jax.tree_util.tree_leaves(g))
+
+
+@pytest.mark.parametrize("name", ["fl", "smc", "fsmc"])
+def test_gains_replace_changes_one_field_validates_and_traces(name):
+    """Every pytree dataclass has ``replace``: gains included (so ``g.replace(kf=...)``
+    works under ``jit`` and ``grad``), with the constructor's validation."""
+    import dataclasses
+
+    from wmrjax.controllers import get_controller
+
+    g = get_controller(name).default_gains()
+    field = dataclasses.fields(g)[0].name  # kp for all three
+    g2 = g.replace(**{field: 2.0 * np.asarray(getattr(g, field))})
+    np.testing.assert_array_equal(getattr(g2, field), 2.0 * np.asarray(getattr(g, field)))
+    for f in dataclasses.fields(g)[1:]:
+        assert getattr(g2, f.name) is getattr(g, f.name)
+    with pytest.raises(ValueError, match=f"{field}"):
+        g.replace(**{field: -1.0})  # validated like the constructor
+    with pytest.raises(ValueError, match="unknown field.*'nope'.*allowed: " + field):
+        g.replace(nope=1.0)
+    traced = jax.jit(lambda v: getattr(g.replace(**{field: v}), field) * 3.0)
+    assert float(traced(2.0)) == 6.0
+    assert float(jax.grad(lambda v: jnp.sum(getattr(g.replace(**{field: v}), field)))(2.0)) \
+        == 1.0

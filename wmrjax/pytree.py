@@ -4,6 +4,9 @@ Fields are leaves unless declared with ``static_field()``: static fields are par
 tree structure (hashed by ``jit``), leaves are traced (so ``grad`` and ``vmap`` see them).
 Unflattening bypasses ``__init__``/``__post_init__``: JAX rebuilds trees with tracers or
 placeholder objects as leaves, which a validating constructor must not look at.
+
+Every such class gets ``obj.replace(**changes)`` (unless it defines its own): a copy with
+some fields changed, e.g. ``FSMCGains().replace(kf=1.2)``; unknown names are an error.
 """
 
 from __future__ import annotations
@@ -68,6 +71,21 @@ def pytree_dataclass(cls: type[T]) -> type[T]:
         for n, v in zip(static_names, aux):
             object.__setattr__(obj, n, v)
         return obj
+
+    if "replace" not in cls.__dict__:
+        field_names = tuple(f.name for f in fields)
+
+        def replace(self: Any, **changes: Any) -> Any:
+            """A copy with the named fields changed (through the constructor, so a class
+            that validates its fields validates the new values too)."""
+            unknown = sorted(set(changes) - set(field_names))
+            if unknown:
+                raise ValueError(f"{cls.__name__}.replace: unknown field(s) {unknown}; "
+                                 f"allowed: {', '.join(field_names)}")
+            return dataclasses.replace(self, **changes)
+
+        replace.__qualname__ = f"{cls.__qualname__}.replace"
+        cls.replace = replace  # type: ignore[attr-defined]
 
     jax.tree_util.register_pytree_with_keys(cls, flatten_with_keys, unflatten, flatten)
     return cls
