@@ -212,10 +212,10 @@ class Tuner:
 
         import wmrjax as W
         from wmrjax.controllers import get_controller
-        from wmrjax.ensemble import ensemble_rollout
+        from wmrjax.ensemble import ensemble_terms
         from wmrjax.gain_space import gain_space_for
         from wmrjax.gains_io import load_gains
-        from wmrjax.objective import CostWeights, reduce_batch, run_cost, run_terms
+        from wmrjax.objective import CostWeights, reduce_batch, run_cost
         from wmrjax.rollout import sqrt_segment
         from wmrjax.scenarios import Scenario
         from wmrjax.sharding import (
@@ -273,10 +273,12 @@ class Tuner:
             return g
 
         def terms_of(controller: Any, gains: Any, keys: Any, checkpoint: bool) -> Any:
-            tr = ensemble_rollout(controller, gains, self.scenario, keys, self.nominal,
-                                  self.reference, checkpoint_every=seg if checkpoint else None,
-                                  **kw)
-            return run_terms(tr), tr.diverged
+            # The terms accumulated in the loop (wmrjax.running): no per-sample record, so
+            # the gradient's memory does not grow with the horizon (flat in forward mode).
+            rt = ensemble_terms(controller, gains, self.scenario, keys, self.nominal,
+                                self.reference, checkpoint_every=seg if checkpoint else None,
+                                **kw)
+            return rt.terms, rt.diverged
 
         self.gains_at = gains_at
 

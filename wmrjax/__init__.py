@@ -9,7 +9,8 @@ from wmrjax import controllers, dynamics, reference
 from wmrjax.controllers import CONTROLLERS, get_controller
 from wmrjax.params import RobotParams
 from wmrjax.reference import get_reference, paper_reference
-from wmrjax.rollout import DivergenceBound, rollout
+from wmrjax.rollout import DivergenceBound, rollout, rollout_terms
+from wmrjax.running import RunTerms
 from wmrjax.trajectory import Trajectory
 
 __version__ = "0.1.0"
@@ -18,6 +19,7 @@ __all__ = [
     "CONTROLLERS",
     "DivergenceBound",
     "RobotParams",
+    "RunTerms",
     "Trajectory",
     "__version__",
     "controllers",
@@ -27,4 +29,5 @@ __all__ = [
     "paper_reference",
     "reference",
     "rollout",
+    "rollout_terms",
 ]

@@ -8,6 +8,9 @@ the ``nominal`` model. Keys, not arrays of draws, go through ``vmap``: nothing o
 
 The initial state of a run is at rest on ``q_d(0)`` with the reference heading, plus the
 realisation's offset (and ``offset0``, a deterministic offset shared by all runs).
+
+``ensemble_terms`` is the same ensemble through :func:`wmrjax.rollout.rollout_terms`: only
+the tuning cost's terms, accumulated in the loop (what the tuner differentiates).
 """
 
 from __future__ import annotations
@@ -19,10 +22,11 @@ import jax.numpy as jnp
 
 from wmrjax.params import RobotParams
 from wmrjax.reference import Reference
-from wmrjax.rollout import DivergenceBound, make_time_grid, rollout
+from wmrjax.rollout import DivergenceBound, make_time_grid, rollout, rollout_terms
+from wmrjax.running import RunTerms
 from wmrjax.trajectory import Trajectory
 
-__all__ = ["ensemble_rollout", "initial_state", "run_one"]
+__all__ = ["ensemble_rollout", "ensemble_terms", "initial_state", "run_one", "run_one_terms"]
 
 DEFAULT_BOUND = DivergenceBound()
 
@@ -36,21 +40,38 @@ def initial_state(reference: Reference, offset: Array) -> Array:
     return base + offset
 
 
+def _run(simulate: Any, controller: Any, gains: Any, scenario: Any, key: Array,
+         nominal: RobotParams, reference: Reference, *, t_final: float, dt: float,
+         control_period: float | None = None, offset0: Array | None = None,
+         bound: DivergenceBound = DEFAULT_BOUND, checkpoint_every: int | None = None) -> Any:
+    """``simulate`` (:func:`rollout` or :func:`rollout_terms`) on the realisation of ``key``."""
+    grid = make_time_grid(t_final, dt, control_period)
+    real = scenario.sample(key, nominal, grid.n_samples, grid.control_period)
+    offset = real.state_offset if offset0 is None else real.state_offset + offset0
+    return simulate(
+        controller, gains, real.plant, reference, nominal, t_final=t_final, dt=dt,
+        control_period=control_period, state0=initial_state(reference, offset),
+        disturbance=real.disturbance, measurement_noise=real.measurement_noise, bound=bound,
+        checkpoint_every=checkpoint_every,
+    )
+
+
 def run_one(controller: Any, gains: Any, scenario: Any, key: Array, nominal: RobotParams,
             reference: Reference, *, t_final: float, dt: float,
             control_period: float | None = None, offset0: Array | None = None,
             bound: DivergenceBound = DEFAULT_BOUND,
             checkpoint_every: int | None = None) -> Trajectory:
     """One run of the ensemble: the realisation drawn from ``key``."""
-    grid = make_time_grid(t_final, dt, control_period)
-    real = scenario.sample(key, nominal, grid.n_samples, grid.control_period)
-    offset = real.state_offset if offset0 is None else real.state_offset + offset0
-    return rollout(
-        controller, gains, real.plant, reference, nominal, t_final=t_final, dt=dt,
-        control_period=control_period, state0=initial_state(reference, offset),
-        disturbance=real.disturbance, measurement_noise=real.measurement_noise, bound=bound,
-        checkpoint_every=checkpoint_every,
-    )
+    return _run(rollout, controller, gains, scenario, key, nominal, reference,
+                t_final=t_final, dt=dt, control_period=control_period, offset0=offset0,
+                bound=bound, checkpoint_every=checkpoint_every)
+
+
+def run_one_terms(controller: Any, gains: Any, scenario: Any, key: Array,
+                  nominal: RobotParams, reference: Reference, **kwargs: Any) -> RunTerms:
+    """:func:`run_one` through :func:`~wmrjax.rollout.rollout_terms`: the tuning cost's
+    terms of the run, with no per-sample record (same keyword arguments)."""
+    return _run(rollout_terms, controller, gains, scenario, key, nominal, reference, **kwargs)
 
 
 def ensemble_rollout(controller: Any, gains: Any, scenario: Any, keys: Array,
@@ -63,3 +84,12 @@ def ensemble_rollout(controller: Any, gains: Any, scenario: Any, keys: Array,
     make_time_grid(kwargs["t_final"], kwargs["dt"], kwargs.get("control_period"))
     return jax.vmap(lambda k: run_one(controller, gains, scenario, k, nominal, reference,
                                       **kwargs))(keys)
+
+
+def ensemble_terms(controller: Any, gains: Any, scenario: Any, keys: Array,
+                   nominal: RobotParams, reference: Reference, **kwargs: Any) -> RunTerms:
+    """``vmap`` of :func:`run_one_terms` over ``keys``: batched :class:`RunTerms` (leading
+    axis n), memory independent of the horizon. What the tuner differentiates."""
+    make_time_grid(kwargs["t_final"], kwargs["dt"], kwargs.get("control_period"))
+    return jax.vmap(lambda k: run_one_terms(controller, gains, scenario, k, nominal,
+                                            reference, **kwargs))(keys)

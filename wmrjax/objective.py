@@ -65,7 +65,12 @@ class CostWeights:
 
 
 def run_terms(traj: Any) -> dict[str, Array]:
-    """The raw (unnormalised) terms of each run, shape = the batch shape."""
+    """The raw (unnormalised) terms of each run, shape = the batch shape.
+
+    From a recorded trajectory. :func:`wmrjax.rollout.rollout_terms` (and
+    :func:`wmrjax.ensemble.ensemble_terms`, what the tuner differentiates) gives the same
+    terms accumulated inside the loop, without the O(N) record (see :mod:`wmrjax.running`).
+    """
     return {
         "track": metrics.rms_position_error(traj),
         "heading": metrics.rms_heading_error(traj, heading="model"),

@@ -9,6 +9,11 @@ The reference does not depend on the state, so it is sampled on the control grid
 the loop (the loop only reads it). The controller sees ``meas = state + noise``; the plant
 runs with its *true* parameters ``plant`` while the controller uses ``nominal``: their
 difference is the model uncertainty.
+
+``rollout`` returns the whole record (:class:`~wmrjax.trajectory.Trajectory`);
+``rollout_terms`` runs the same loop but keeps only running sums of the tuning cost's
+terms in the carry (:mod:`wmrjax.running`), so its memory does not grow with the horizon
+under differentiation (what the tuner uses).
 """
 
 from __future__ import annotations
@@ -22,13 +27,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from wmrjax import running
 from wmrjax.controllers.base import Controller
 from wmrjax.dynamics import PlantTerms, plant_terms, state_derivative
 from wmrjax.params import RobotParams
 from wmrjax.reference import Reference, model_heading
+from wmrjax.running import RunTerms
 from wmrjax.trajectory import Trajectory
 
-__all__ = ["DivergenceBound", "TimeGrid", "make_time_grid", "rk4_step", "rollout", "sqrt_segment"]
+__all__ = ["DivergenceBound", "TimeGrid", "make_time_grid", "rk4_step", "rollout", "rollout_terms",
+           "sqrt_segment"]
 
 Array = Any
 
@@ -144,6 +152,47 @@ def rollout(
     The static arguments (controller, time grid, bound) are checked here, before any
     compilation; the rest is one jitted ``lax.scan``.
     """
+    grid = _check(controller, plant, nominal, reference, t_final, dt, control_period, state0,
+                  disturbance, measurement_noise, checkpoint_every)
+    return _rollout(controller, gains, plant, reference, plant if nominal is None else nominal,
+                    state0, disturbance, measurement_noise, grid, bound, checkpoint_every, True)
+
+
+def rollout_terms(
+    controller: Controller,
+    gains: Any,
+    plant: RobotParams,
+    reference: Reference,
+    nominal: RobotParams | None = None,
+    *,
+    t_final: float = 40.0,
+    dt: float = 1e-3,
+    control_period: float | None = None,
+    state0: Array | None = None,
+    disturbance: Array | None = None,
+    measurement_noise: Array | None = None,
+    bound: DivergenceBound = DivergenceBound(),
+    checkpoint_every: int | None = None,
+) -> RunTerms:
+    """The same closed loop as :func:`rollout` (same arguments), returning only the tuning
+    cost's terms (:class:`~wmrjax.running.RunTerms`), accumulated inside the loop.
+
+    Nothing per sample is recorded, so memory does not grow with the horizon: under
+    ``jax.jacfwd`` it is flat, and with ``checkpoint_every`` the reverse pass stores one
+    carry per segment plus one segment's steps. The terms equal
+    ``wmrjax.objective.run_terms(rollout(...))`` to rounding (tested in float64).
+    """
+    grid = _check(controller, plant, nominal, reference, t_final, dt, control_period, state0,
+                  disturbance, measurement_noise, checkpoint_every)
+    return _rollout(controller, gains, plant, reference, plant if nominal is None else nominal,
+                    state0, disturbance, measurement_noise, grid, bound, checkpoint_every, False)
+
+
+def _check(controller: Any, plant: Any, nominal: Any, reference: Any, t_final: float,
+           dt: float, control_period: float | None, state0: Any, disturbance: Any,
+           measurement_noise: Any, checkpoint_every: Any) -> TimeGrid:
+    """Validate the static structure and shapes of a rollout's arguments (before any
+    compilation) and return the time grid."""
     grid = make_time_grid(t_final, dt, control_period)
     if not isinstance(controller, Controller):
         raise TypeError(f"controller={controller!r} is not a wmrjax Controller")
@@ -170,8 +219,7 @@ def rollout(
             f"checkpoint_every={checkpoint_every!r} is not allowed; allowed: a whole number of "
             f"control samples dividing N = {grid.n_samples} (e.g. {sqrt_segment(grid.n_samples)})"
         )
-    return _rollout(controller, gains, plant, reference, plant if nominal is None else nominal,
-                    state0, disturbance, measurement_noise, grid, bound, checkpoint_every)
+    return grid
 
 
 def sqrt_segment(n: int) -> int:
@@ -183,11 +231,14 @@ def sqrt_segment(n: int) -> int:
     return min(divisors, key=lambda d: (abs(d - math.sqrt(n)), d))
 
 
-@partial(jax.jit, static_argnums=(0, 8, 9, 10))
+@partial(jax.jit, static_argnums=(0, 8, 9, 10, 11))
 def _rollout(controller: Controller, gains: Any, plant: RobotParams, reference: Reference,
              nominal: RobotParams, state0: Array | None, disturbance: Array | None,
              measurement_noise: Array | None, grid: TimeGrid,
-             bound: DivergenceBound, checkpoint_every: int | None) -> Trajectory:
+             bound: DivergenceBound, checkpoint_every: int | None,
+             record: bool) -> Trajectory | RunTerms:
+    """The loop of :func:`rollout` (``record``: the per-sample Trajectory) and of
+    :func:`rollout_terms` (not ``record``: running sums in the carry, no per-sample output)."""
     dtype = jnp.result_type(float)
     n, tc = grid.n_samples, grid.control_period
     t = jnp.arange(n, dtype=dtype) * jnp.asarray(tc, dtype)
@@ -208,8 +259,8 @@ def _rollout(controller: Controller, gains: Any, plant: RobotParams, reference: 
     terms = plant_terms(plant)
 
     def sample_step(carry, xs):
-        state, cstate, alive, diverged_at = carry
-        ref_k, noise_k, dist_k = xs
+        state, cstate, alive, diverged_at, sums = carry
+        ref_k, noise_k, dist_k, heading_k = xs
         meas = state + noise_k
         torque, cstate_new, signals = controller.step(gains, cstate, nominal, meas, ref_k, tc)
         torque = jnp.asarray(torque, dtype)
@@ -238,10 +289,17 @@ def _rollout(controller: Controller, gains: Any, plant: RobotParams, reference: 
         cstate_next = jax.tree_util.tree_map(lambda a, b: jnp.where(still, a, b), cstate_new,
                                              cstate)
         signals = {k: jnp.where(still, v, 0.0) for k, v in signals.items()}
-        return (next_state, cstate_next, still, diverged_at), (state, out_torque, signals)
+        if record:
+            return (next_state, cstate_next, still, diverged_at, sums), (state, out_torque,
+                                                                          signals)
+        sums = running.update(sums, ref_k.q - state[0:2],
+                              running.heading_error(heading_k, state[2]), out_torque)
+        return (next_state, cstate_next, still, diverged_at, sums), None
 
-    carry0 = (state0, cstate0, jnp.asarray(True), jnp.asarray(jnp.inf, dtype))
-    xs = (ref, measurement_noise, disturbance)
+    sums0 = None if record else running.start(dtype)
+    carry0 = (state0, cstate0, jnp.asarray(True), jnp.asarray(jnp.inf, dtype), sums0)
+    # The model heading is only read in the loop when the terms are accumulated there.
+    xs = (ref, measurement_noise, disturbance, None if record else heading_model)
     if checkpoint_every is None:
         carry, ys = jax.lax.scan(sample_step, carry0, xs)
     else:
@@ -254,7 +312,11 @@ def _rollout(controller: Controller, gains: Any, plant: RobotParams, reference: 
         split = jax.tree_util.tree_map(lambda x: x.reshape(n // seg, seg, *x.shape[1:]), xs)
         carry, ys = jax.lax.scan(segment, carry0, split)
         ys = jax.tree_util.tree_map(lambda y: y.reshape(n, *y.shape[2:]), ys)
-    (final, _, alive, diverged_at), (states, torques, signals) = carry, ys
+    final, _, alive, diverged_at, sums = carry
+    if sums is not None:  # not record
+        return RunTerms(terms=running.finish(sums, n, jnp.asarray(tc, dtype)),
+                        final_state=final, diverged=~alive, diverged_at=diverged_at)
+    states, torques, signals = ys
     return Trajectory(
         t=t, state=states, reference=ref, heading_model=heading_model, torque=torques,
         signals=signals, final_state=final, diverged=~alive, diverged_at=diverged_at,
