@@ -68,10 +68,29 @@ def run_one(controller: Any, gains: Any, scenario: Any, key: Array, nominal: Rob
 
 
 def run_one_terms(controller: Any, gains: Any, scenario: Any, key: Array,
-                  nominal: RobotParams, reference: Reference, **kwargs: Any) -> RunTerms:
+                  nominal: RobotParams, reference: Reference, *, t_final: float, dt: float,
+                  control_period: float | None = None, offset0: Array | None = None,
+                  bound: DivergenceBound = DEFAULT_BOUND,
+                  checkpoint_every: int | None = None) -> RunTerms:
     """:func:`run_one` through :func:`~wmrjax.rollout.rollout_terms`: the tuning cost's
-    terms of the run, with no per-sample record (same keyword arguments)."""
-    return _run(rollout_terms, controller, gains, scenario, key, nominal, reference, **kwargs)
+    terms of the run, with no per-sample record (same keyword arguments).
+
+    The noise and disturbance are made inside the loop
+    (:meth:`~wmrjax.scenarios.Scenario.stream`), so nothing of size ``N`` exists per run;
+    with keys :mod:`wmrjax.threefry` cannot slice, they are drawn as arrays first.
+    """
+    grid = make_time_grid(t_final, dt, control_period)
+    drawn = scenario.stream(key, nominal, grid.n_samples, grid.control_period)
+    if drawn is None:
+        return _run(rollout_terms, controller, gains, scenario, key, nominal, reference,
+                    t_final=t_final, dt=dt, control_period=control_period, offset0=offset0,
+                    bound=bound, checkpoint_every=checkpoint_every)
+    plant, offset, inputs = drawn
+    offset = offset if offset0 is None else offset + offset0
+    return rollout_terms(
+        controller, gains, plant, reference, nominal, t_final=t_final, dt=dt,
+        control_period=control_period, state0=initial_state(reference, offset),
+        inputs=inputs, bound=bound, checkpoint_every=checkpoint_every)
 
 
 def ensemble_rollout(controller: Any, gains: Any, scenario: Any, keys: Array,

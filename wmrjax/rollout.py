@@ -33,6 +33,7 @@ from wmrjax.dynamics import PlantTerms, plant_terms, state_derivative
 from wmrjax.params import RobotParams
 from wmrjax.reference import Reference, model_heading
 from wmrjax.running import RunTerms
+from wmrjax.streams import InputStream
 from wmrjax.trajectory import Trajectory
 
 __all__ = ["DivergenceBound", "TimeGrid", "make_time_grid", "rk4_step", "rollout", "rollout_terms",
@@ -173,6 +174,7 @@ def rollout_terms(
     measurement_noise: Array | None = None,
     bound: DivergenceBound = DivergenceBound(),
     checkpoint_every: int | None = None,
+    inputs: InputStream | None = None,
 ) -> RunTerms:
     """The same closed loop as :func:`rollout` (same arguments), returning only the tuning
     cost's terms (:class:`~wmrjax.running.RunTerms`), accumulated inside the loop.
@@ -181,11 +183,24 @@ def rollout_terms(
     ``jax.jacfwd`` it is flat, and with ``checkpoint_every`` the reverse pass stores one
     carry per segment plus one segment's steps. The terms equal
     ``wmrjax.objective.run_terms(rollout(...))`` to rounding (tested in float64).
+
+    ``inputs``: the realisation's noise and disturbance as an
+    :class:`~wmrjax.streams.InputStream` (:meth:`wmrjax.scenarios.Scenario.stream`), made
+    sample by sample in the loop instead of read from ``(N, ...)`` arrays; then the
+    memory does not depend on the horizon at all, except for the reference samples
+    (shared by a batch). Not together with ``disturbance`` / ``measurement_noise``.
     """
+    if inputs is not None and (disturbance is not None or measurement_noise is not None):
+        raise ValueError("rollout_terms: pass either inputs= (an InputStream) or the "
+                         "disturbance / measurement_noise arrays, not both")
+    if inputs is not None and not isinstance(inputs, InputStream):
+        raise TypeError(f"inputs must be a wmrjax.streams.InputStream, got "
+                        f"{type(inputs).__name__}")
     grid = _check(controller, plant, nominal, reference, t_final, dt, control_period, state0,
                   disturbance, measurement_noise, checkpoint_every)
     return _rollout(controller, gains, plant, reference, plant if nominal is None else nominal,
-                    state0, disturbance, measurement_noise, grid, bound, checkpoint_every, False)
+                    state0, disturbance, measurement_noise, grid, bound, checkpoint_every, False,
+                    inputs)
 
 
 def _check(controller: Any, plant: Any, nominal: Any, reference: Any, t_final: float,
@@ -236,7 +251,7 @@ def _rollout(controller: Controller, gains: Any, plant: RobotParams, reference: 
              nominal: RobotParams, state0: Array | None, disturbance: Array | None,
              measurement_noise: Array | None, grid: TimeGrid,
              bound: DivergenceBound, checkpoint_every: int | None,
-             record: bool) -> Trajectory | RunTerms:
+             record: bool, inputs: InputStream | None = None) -> Trajectory | RunTerms:
     """The loop of :func:`rollout` (``record``: the per-sample Trajectory) and of
     :func:`rollout_terms` (not ``record``: running sums in the carry, no per-sample output)."""
     dtype = jnp.result_type(float)
@@ -247,20 +262,27 @@ def _rollout(controller: Controller, gains: Any, plant: RobotParams, reference: 
     if state0 is None:
         state0 = jnp.concatenate([ref.q[0], ref.heading[0][None], ref.qd[0]])
     state0 = jnp.asarray(state0, dtype)
-    if disturbance is None:
-        disturbance = jnp.zeros((n, 2), dtype)
-    if measurement_noise is None:
-        measurement_noise = jnp.zeros((n, 5), dtype)
+    if inputs is None:
+        if disturbance is None:
+            disturbance = jnp.zeros((n, 2), dtype)
+        if measurement_noise is None:
+            measurement_noise = jnp.zeros((n, 5), dtype)
+        noise0 = measurement_noise[0]
+    else:  # made in the loop from the stream: the loop reads the sample index instead
+        noise0 = inputs.noise_at(0)
 
     ref0 = jax.tree_util.tree_map(lambda x: x[0], ref)
-    cstate0 = controller.init(gains, nominal, state0 + measurement_noise[0], ref0, tc)
+    cstate0 = controller.init(gains, nominal, state0 + noise0, ref0, tc)
 
     # The plant's constants once, not in every RK stage (see PlantTerms: why).
     terms = plant_terms(plant)
 
     def sample_step(carry, xs):
-        state, cstate, alive, diverged_at, sums = carry
-        ref_k, noise_k, dist_k, heading_k = xs
+        state, cstate, alive, diverged_at, sums, stream_x = carry
+        ref_k, noise_k, dist_k, heading_k, index = xs
+        if inputs is not None:
+            noise_k = inputs.noise_at(index)
+            stream_x, dist_k = inputs.disturbance_at(stream_x, index)
         meas = state + noise_k
         torque, cstate_new, signals = controller.step(gains, cstate, nominal, meas, ref_k, tc)
         torque = jnp.asarray(torque, dtype)
@@ -290,16 +312,18 @@ def _rollout(controller: Controller, gains: Any, plant: RobotParams, reference: 
                                              cstate)
         signals = {k: jnp.where(still, v, 0.0) for k, v in signals.items()}
         if record:
-            return (next_state, cstate_next, still, diverged_at, sums), (state, out_torque,
-                                                                          signals)
+            carry_next = (next_state, cstate_next, still, diverged_at, sums, stream_x)
+            return carry_next, (state, out_torque, signals)
         sums = running.update(sums, ref_k.q - state[0:2],
                               running.heading_error(heading_k, state[2]), out_torque)
-        return (next_state, cstate_next, still, diverged_at, sums), None
+        return (next_state, cstate_next, still, diverged_at, sums, stream_x), None
 
     sums0 = None if record else running.start(dtype)
-    carry0 = (state0, cstate0, jnp.asarray(True), jnp.asarray(jnp.inf, dtype), sums0)
+    stream0 = None if inputs is None else inputs.start()
+    carry0 = (state0, cstate0, jnp.asarray(True), jnp.asarray(jnp.inf, dtype), sums0, stream0)
     # The model heading is only read in the loop when the terms are accumulated there.
-    xs = (ref, measurement_noise, disturbance, None if record else heading_model)
+    xs = (ref, measurement_noise, disturbance, None if record else heading_model,
+          None if inputs is None else jnp.arange(n, dtype=jnp.uint32))
     if checkpoint_every is None:
         carry, ys = jax.lax.scan(sample_step, carry0, xs)
     else:
@@ -312,7 +336,7 @@ def _rollout(controller: Controller, gains: Any, plant: RobotParams, reference: 
         split = jax.tree_util.tree_map(lambda x: x.reshape(n // seg, seg, *x.shape[1:]), xs)
         carry, ys = jax.lax.scan(segment, carry0, split)
         ys = jax.tree_util.tree_map(lambda y: y.reshape(n, *y.shape[2:]), ys)
-    final, _, alive, diverged_at, sums = carry
+    final, _, alive, diverged_at, sums, _ = carry
     if sums is not None:  # not record
         return RunTerms(terms=running.finish(sums, n, jnp.asarray(tc, dtype)),
                         final_state=final, diverged=~alive, diverged_at=diverged_at)

@@ -70,6 +70,11 @@ the disturbance filter's input) come from :func:`wmrjax.threefry.normal`: the bi
 ``sample`` compiles once per (scenario, n_ctrl, control_period) and then runs from the
 cache; inside a caller's ``jit`` / ``vmap`` it is simply traced in.
 
+``stream`` gives the same realisation with its noise and disturbance as a
+:class:`~wmrjax.streams.InputStream` that the loop evaluates sample by sample (the noise
+bit-identical, the disturbance equal to rounding): no ``(n_ctrl, ...)`` arrays at all,
+which is what :func:`wmrjax.ensemble.ensemble_terms` (the tuner) uses.
+
 dtype: everything a realisation holds has JAX's default float dtype (float32 unless
 ``jax_enable_x64`` is on).
 
@@ -143,6 +148,7 @@ import numpy as np
 
 from wmrjax import threefry
 from wmrjax.params import RobotParams
+from wmrjax.streams import InputStream
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -598,6 +604,46 @@ class Scenario:
             ),
             state_offset=_gaussian(keys["offset"], self.initial_offset_std, (), dtype),
         )
+
+    def stream(
+        self, key: jax.Array, nominal: RobotParams, n_ctrl: int, control_period: float
+    ) -> tuple[RobotParams, jax.Array, InputStream] | None:
+        """The realisation of ``key`` with its noise and disturbance as an
+        :class:`~wmrjax.streams.InputStream` (made sample by sample inside the loop) instead
+        of arrays: ``(plant, state_offset, stream)``, the plant and offset bit-identical to
+        :meth:`sample`'s. ``None`` when the key is not one :mod:`wmrjax.threefry` can draw
+        elements from (then use :meth:`sample`)."""
+        n_ctrl, period = _check_horizon(n_ctrl, control_period)
+        self._check_cutoff(period)
+        dtype = jnp.result_type(float)
+        keys = dict(zip(_COMPONENTS, jax.random.split(key, len(_COMPONENTS))))
+        if not (threefry.supports_elements(keys["measurement"])
+                and threefry.supports_elements(keys["disturbance_band"])):
+            return None
+        plant = self._sample_plant(keys["params"], nominal, dtype)
+        offset = _gaussian(keys["offset"], self.initial_offset_std, (), dtype)
+        bias = jnp.zeros(_N_WHEEL, dtype)
+        if max(self.disturbance_bias) > 0.0:
+            bias = bias + jnp.asarray(self.disturbance_bias, dtype) * jax.random.uniform(
+                keys["disturbance_bias"], (_N_WHEEL,), dtype, minval=-1.0, maxval=1.0)
+        band = max(self.disturbance_std) > 0.0
+        # Without a band-limited part the filter is never run: zeros stand in for it.
+        design = _filter_design(self.disturbance_cutoff, period) if band else (
+            np.zeros((2, 2)), np.zeros(2), np.zeros(()), np.zeros((2, 2)), np.zeros(()))
+        A, B, d, L, gain = (jnp.asarray(v, dtype) for v in design)
+        x0 = jnp.zeros((_N_WHEEL, 2), dtype)
+        if band:  # the first two rows of the (N + 2, 2) draw, as _band_limited_noise
+            z = threefry.normal_elements(keys["disturbance_band"], jnp.uint32(0), 4, dtype)
+            x0 = z.reshape(2, _N_WHEEL).T @ L.T
+        stream = InputStream(
+            noise_key=keys["measurement"], band_key=keys["disturbance_band"],
+            noise_std=jnp.asarray(self.measurement_noise_std, dtype), bias=bias,
+            band_std=jnp.asarray(self.disturbance_std, dtype),
+            bound=jnp.asarray(self.resolved_disturbance_bound, dtype),
+            A=A, B=B, d=d, gain=gain, x0=x0,
+            noise=max(self.measurement_noise_std) > 0.0, band=band,
+            clip=max(self.disturbance_bias + self.disturbance_std) > 0.0)
+        return plant, offset, stream
 
     def sample_ensemble(
         self, key: jax.Array, nominal: RobotParams, n_ctrl: int, control_period: float, n_runs: int

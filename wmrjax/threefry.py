@@ -30,7 +30,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["normal", "random_bits", "uniform"]
+__all__ = ["normal", "normal_elements", "random_bits", "supports_elements", "uniform"]
 
 Array = Any
 
@@ -175,3 +175,26 @@ def normal(key: Array, shape: tuple[int, ...], dtype: Any = float) -> Array:
     firsts = jnp.arange(n_blocks, dtype=jnp.uint32) * np.uint32(BLOCK)
     blocks = jax.lax.map(lambda first: _normal_flat(words, first, BLOCK, dtype), firsts)
     return blocks.reshape(-1)[:size].reshape(shape)
+
+
+def supports_elements(key: Array) -> bool:
+    """Whether :func:`normal_elements` can draw from ``key`` (a Threefry key under JAX's
+    default ``jax_threefry_partitionable=True``)."""
+    return _threefry_key_words(key) is not None
+
+
+def normal_elements(key: Array, first: Array, count: int, dtype: Any = float) -> Array:
+    """Elements ``first .. first + count - 1`` (row-major) of ``normal(key, shape, dtype)``
+    for any ``shape`` holding them: shape ``(count,)``, bit-identical to those elements.
+
+    ``first`` may be traced (e.g. a loop counter), so a loop can draw its sample ``k``
+    where it needs it instead of reading a pre-drawn array. Raises ``ValueError`` for keys
+    this module cannot reproduce (see :func:`supports_elements`).
+    """
+    dtype = _float_dtype(dtype)
+    words = _threefry_key_words(key)
+    if words is None:
+        raise ValueError("normal_elements needs a Threefry key with "
+                         "jax_threefry_partitionable=True (JAX's default); got "
+                         f"{getattr(key, 'dtype', type(key))}")
+    return _normal_flat(words, first, int(count), dtype)

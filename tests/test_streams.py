@@ -1,0 +1,107 @@
+"""Scenario inputs made inside the loop (wmrjax.streams) against the pre-drawn arrays of
+Scenario.sample, and the memory they save."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import wmrjax as W
+from wmrjax.controllers import get_controller
+from wmrjax.ensemble import ensemble_rollout, ensemble_terms, run_one_terms
+from wmrjax.objective import TERMS, run_terms
+from wmrjax.rollout import rollout_terms
+from wmrjax.scenarios import SCENARIOS, Scenario, get_scenario
+
+P = W.RobotParams()
+REF = W.paper_reference(P)
+TC = 1e-3
+N = 300
+
+
+def _streamed(stream, n):
+    def body(x, k):
+        x, dist = stream.disturbance_at(x, k)
+        return x, (stream.noise_at(k), dist)
+
+    _, (noise, dist) = jax.lax.scan(body, stream.start(), jnp.arange(n, dtype=jnp.uint32))
+    return noise, dist
+
+
+@pytest.mark.parametrize("scenario", [*SCENARIOS, "bias_only"])
+def test_stream_equals_the_drawn_realisation(scenario):
+    """Noise bit for bit; disturbance to float64 rounding (one filter runs 64 samples per
+    step, the other one); plant and offset bit for bit."""
+    sc = Scenario(disturbance_bias=(0.02, 0.01)) if scenario == "bias_only" else \
+        get_scenario(scenario)
+    for key in (jax.random.key(3), jax.random.PRNGKey(4)):
+        real = sc.sample(key, P, N, TC)
+        plant, offset, stream = sc.stream(key, P, N, TC)
+        noise, dist = jax.jit(_streamed, static_argnums=1)(stream, N)
+        np.testing.assert_array_equal(noise, real.measurement_noise)
+        np.testing.assert_allclose(dist, real.disturbance, rtol=0, atol=1e-12)
+        np.testing.assert_array_equal(offset, real.state_offset)
+        for a, b in zip(jax.tree_util.tree_leaves(plant), jax.tree_util.tree_leaves(real.plant)):
+            np.testing.assert_array_equal(a, b)
+
+
+def test_stream_under_vmap_equals_each_run():
+    sc = get_scenario("paper")
+    keys = jax.random.split(jax.random.key(9), 3)
+    streams = jax.vmap(lambda k: sc.stream(k, P, N, TC)[2])(keys)
+    noise, dist = jax.vmap(lambda s: _streamed(s, N))(streams)
+    for i in range(3):
+        real = sc.sample(keys[i], P, N, TC)
+        np.testing.assert_array_equal(noise[i], real.measurement_noise)
+        np.testing.assert_allclose(dist[i], real.disturbance, rtol=0, atol=1e-12)
+
+
+def test_keys_threefry_cannot_slice_fall_back_to_the_arrays():
+    sc = get_scenario("paper")
+    key = jax.random.key(0, impl="rbg")
+    assert sc.stream(key, P, N, TC) is None
+    c = get_controller("fl")
+    kw = dict(t_final=0.3, dt=TC)
+    got = run_one_terms(c, c.default_gains(), sc, key, P, REF, **kw)
+    want = run_terms(ensemble_rollout(c, c.default_gains(), sc, key[None], P, REF, **kw))
+    for k in TERMS:
+        np.testing.assert_allclose(got.terms[k], want[k][0], rtol=1e-12)
+
+
+def test_inputs_and_arrays_together_are_refused():
+    c = get_controller("fl")
+    _, _, stream = get_scenario("paper").stream(jax.random.key(0), P, 100, TC)
+    with pytest.raises(ValueError, match="either inputs="):
+        rollout_terms(c, c.default_gains(), P, REF, t_final=0.1, dt=TC, inputs=stream,
+                      disturbance=jnp.zeros((100, 2)))
+    with pytest.raises(TypeError, match="InputStream"):
+        rollout_terms(c, c.default_gains(), P, REF, t_final=0.1, dt=TC, inputs=object())
+
+
+def test_forward_mode_memory_does_not_grow_with_the_batch_horizon_product():
+    """With the inputs streamed, what grows with the horizon is only the reference samples,
+    shared by the batch: the growth from 0.5 s to 2 s is the same for 2 and 4 runs."""
+    c = get_controller("smc").smooth()
+    g0 = c.default_gains()
+    sc = get_scenario("paper")
+
+    def growth(n_runs):
+        keys = jax.random.split(jax.random.key(1), n_runs)
+
+        def peak(t_final):
+            def cost(kp):
+                terms = ensemble_terms(c, g0.replace(kp=kp), sc, keys, P, REF,
+                                       t_final=t_final, dt=TC).terms
+                return sum(jnp.mean(v) for v in terms.values())
+
+            ma = jax.jit(jax.jacfwd(cost)).lower(jnp.asarray(g0.kp)).compile()
+            return ma.memory_analysis().temp_size_in_bytes
+
+        return peak(2.0) - peak(0.5)
+
+    two, four = growth(2), growth(4)
+    assert abs(four - two) <= 0.05 * two, (two, four)
+    # ~10 shared float64 reference values per sample (q, qd, qdd, heading, t, model heading)
+    assert two < 1500 * 8 * 16, two
