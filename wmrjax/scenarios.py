@@ -408,6 +408,12 @@ def _block_filter(cutoff: float, period: float, block: int) -> tuple[np.ndarray,
     return H, O, powers[block], R
 
 
+def _filter_start(z: jax.Array, L: jax.Array) -> jax.Array:
+    """The filters' stationary initial states (wheel, state) = ``L z`` per wheel, from the
+    first two rows ``z`` (row, wheel) of the white draw."""
+    return z.T @ L.T
+
+
 def _band_limited_noise(
     key: jax.Array, n_ctrl: int, period: float, cutoff: float, dtype: Any
 ) -> jax.Array:
@@ -426,7 +432,7 @@ def _band_limited_noise(
     # One draw (cheaper to compile under vmap than two): the first two rows give the
     # stationary initial state of each wheel's filter, the rest is the white input.
     z = threefry.normal(key, (n_ctrl + 2, _N_WHEEL), dtype)
-    x0 = z[:2].T @ jnp.asarray(L.T, dtype)  # (wheel, state), x0 = L z per wheel
+    x0 = _filter_start(z[:2], jnp.asarray(L, dtype))
     n_blocks = -(-n_ctrl // K)
     # Zeros after the last input: the filter is causal, so they change no kept output.
     white = jnp.pad(z[2:], ((0, n_blocks * K - n_ctrl), (0, 0)))
@@ -622,10 +628,7 @@ class Scenario:
             return None
         plant = self._sample_plant(keys["params"], nominal, dtype)
         offset = _gaussian(keys["offset"], self.initial_offset_std, (), dtype)
-        bias = jnp.zeros(_N_WHEEL, dtype)
-        if max(self.disturbance_bias) > 0.0:
-            bias = bias + jnp.asarray(self.disturbance_bias, dtype) * jax.random.uniform(
-                keys["disturbance_bias"], (_N_WHEEL,), dtype, minval=-1.0, maxval=1.0)
+        bias = self._disturbance_bias(keys["disturbance_bias"], dtype)
         band = max(self.disturbance_std) > 0.0
         # Without a band-limited part the filter is never run: zeros stand in for it.
         design = _filter_design(self.disturbance_cutoff, period) if band else (
@@ -634,7 +637,7 @@ class Scenario:
         x0 = jnp.zeros((_N_WHEEL, 2), dtype)
         if band:  # the first two rows of the (N + 2, 2) draw, as _band_limited_noise
             z = threefry.normal_elements(keys["disturbance_band"], jnp.uint32(0), 4, dtype)
-            x0 = z.reshape(2, _N_WHEEL).T @ L.T
+            x0 = _filter_start(z.reshape(2, _N_WHEEL), L)
         stream = InputStream(
             noise_key=keys["measurement"], band_key=keys["disturbance_band"],
             noise_std=jnp.asarray(self.measurement_noise_std, dtype), bias=bias,
@@ -642,7 +645,7 @@ class Scenario:
             bound=jnp.asarray(self.resolved_disturbance_bound, dtype),
             A=A, B=B, d=d, gain=gain, x0=x0,
             noise=max(self.measurement_noise_std) > 0.0, band=band,
-            clip=max(self.disturbance_bias + self.disturbance_std) > 0.0)
+            clip=self._disturbed)
         return plant, offset, stream
 
     def sample_ensemble(
@@ -688,19 +691,26 @@ class Scenario:
     def _sample_disturbance(
         self, k_bias: jax.Array, k_band: jax.Array, n_ctrl: int, period: float, dtype: Any
     ) -> jax.Array:
-        out = jnp.zeros((n_ctrl, _N_WHEEL), dtype)
-        if max(self.disturbance_bias) > 0.0:
-            bias = jnp.asarray(self.disturbance_bias, dtype) * jax.random.uniform(
-                k_bias, (_N_WHEEL,), dtype, minval=-1.0, maxval=1.0
-            )
-            out = out + bias
+        out = jnp.zeros((n_ctrl, _N_WHEEL), dtype) + self._disturbance_bias(k_bias, dtype)
         if max(self.disturbance_std) > 0.0:
             band = _band_limited_noise(k_band, n_ctrl, period, self.disturbance_cutoff, dtype)
             out = out + jnp.asarray(self.disturbance_std, dtype) * band
-        if max(self.disturbance_bias + self.disturbance_std) == 0.0:
+        if not self._disturbed:
             return out
         bound = jnp.asarray(self.resolved_disturbance_bound, dtype)
         return jnp.clip(out, -bound, bound)
+
+    def _disturbance_bias(self, key: jax.Array, dtype: Any) -> jax.Array:
+        """The run's constant bias ``β`` (2,), N m: zeros (nothing drawn) without one."""
+        if max(self.disturbance_bias) == 0.0:
+            return jnp.zeros(_N_WHEEL, dtype)
+        return jnp.asarray(self.disturbance_bias, dtype) * jax.random.uniform(
+            key, (_N_WHEEL,), dtype, minval=-1.0, maxval=1.0)
+
+    @property
+    def _disturbed(self) -> bool:
+        """Whether there is any disturbance (then it is clipped to its bound)."""
+        return max(self.disturbance_bias + self.disturbance_std) > 0.0
 
     # ----------------------------------------------------------------------- (de)serial
     def to_dict(self) -> dict[str, Any]:
