@@ -30,17 +30,30 @@ def _close(a, b, rtol=1e-12):
 
 @pytest.mark.parametrize("name", ["fl", "smc", "fsmc"])
 def test_terms_equal_the_recorded_ones_on_the_paper_scenario(name):
-    """Randomised plants, disturbances and noise; checkpointed too (same loop in segments)."""
+    """Randomised plants, disturbances and noise; checkpointed too (same loop in segments).
+    On the same input arrays the terms agree to 1e-12 (``ensemble_terms`` by default is
+    exactly that). With ``stream=True`` it makes the inputs in the loop (wmrjax.streams):
+    the noise bit for bit, the disturbance to ~1e-12 (it is filtered in other blocks),
+    which the sign law's switching amplifies to ~1e-11, hence 1e-9 there."""
+    from wmrjax.ensemble import _run
+
     c = get_controller(name)
     g = c.default_gains()
     sc = get_scenario("paper")
     tr = ensemble_rollout(c, g, sc, KEYS, P, REF, **KW)
     for every in (None, 50):
-        rt = ensemble_terms(c, g, sc, KEYS, P, REF, checkpoint_every=every, **KW)
-        assert set(rt.terms) == set(TERMS)
-        _close(run_terms(tr), rt.terms)
+        same_inputs = jax.vmap(lambda k, every=every: _run(
+            rollout_terms, c, g, sc, k, P, REF, checkpoint_every=every, **KW))(KEYS)
+        _close(run_terms(tr), same_inputs.terms)
+        np.testing.assert_array_equal(same_inputs.diverged, tr.diverged)
+        np.testing.assert_allclose(same_inputs.final_state, tr.final_state, rtol=1e-12,
+                                   atol=1e-14)
+        assert set(same_inputs.terms) == set(TERMS)
+        _close(same_inputs.terms, ensemble_terms(c, g, sc, KEYS, P, REF,
+                                                 checkpoint_every=every, **KW).terms, rtol=0)
+        rt = ensemble_terms(c, g, sc, KEYS, P, REF, checkpoint_every=every, stream=True, **KW)
+        _close(run_terms(tr), rt.terms, rtol=1e-9)
         np.testing.assert_array_equal(rt.diverged, tr.diverged)
-        np.testing.assert_allclose(rt.final_state, tr.final_state, rtol=1e-12, atol=1e-14)
 
 
 def test_terms_of_a_diverged_run_equal_the_recorded_ones():

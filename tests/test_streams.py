@@ -21,26 +21,29 @@ TC = 1e-3
 N = 300
 
 
-def _streamed(stream, n):
-    def body(x, k):
-        x, dist = stream.disturbance_at(x, k)
-        return x, (stream.noise_at(k), dist)
+def _streamed(stream, n, size=60):
+    """The whole realisation from the stream, ``size`` samples per block."""
+    def body(x, b):
+        x, noise, dist = stream.block(x, b, size)
+        return x, (noise, dist)
 
-    _, (noise, dist) = jax.lax.scan(body, stream.start(), jnp.arange(n, dtype=jnp.uint32))
-    return noise, dist
+    _, (noise, dist) = jax.lax.scan(body, stream.start(),
+                                    jnp.arange(n // size, dtype=jnp.uint32))
+    return noise.reshape(n, 5), dist.reshape(n, 2)
 
 
 @pytest.mark.parametrize("scenario", [*SCENARIOS, "bias_only"])
 def test_stream_equals_the_drawn_realisation(scenario):
-    """Noise bit for bit; disturbance to float64 rounding (one filter runs 64 samples per
-    step, the other one); plant and offset bit for bit."""
+    """Noise bit for bit; disturbance to float64 rounding (the array is filtered 64 samples
+    per step, the stream's blocks of 60 by 60); plant and offset bit for bit."""
     sc = Scenario(disturbance_bias=(0.02, 0.01)) if scenario == "bias_only" else \
         get_scenario(scenario)
     for key in (jax.random.key(3), jax.random.PRNGKey(4)):
         real = sc.sample(key, P, N, TC)
         plant, offset, stream = sc.stream(key, P, N, TC)
-        noise, dist = jax.jit(_streamed, static_argnums=1)(stream, N)
+        noise, dist = jax.jit(_streamed, static_argnums=(1, 2))(stream, N, 60)
         np.testing.assert_array_equal(noise, real.measurement_noise)
+        np.testing.assert_array_equal(stream.noise_at(7), real.measurement_noise[7])
         np.testing.assert_allclose(dist, real.disturbance, rtol=0, atol=1e-12)
         np.testing.assert_array_equal(offset, real.state_offset)
         for a, b in zip(jax.tree_util.tree_leaves(plant), jax.tree_util.tree_leaves(real.plant)):
@@ -51,7 +54,7 @@ def test_stream_under_vmap_equals_each_run():
     sc = get_scenario("paper")
     keys = jax.random.split(jax.random.key(9), 3)
     streams = jax.vmap(lambda k: sc.stream(k, P, N, TC)[2])(keys)
-    noise, dist = jax.vmap(lambda s: _streamed(s, N))(streams)
+    noise, dist = jax.vmap(lambda s: _streamed(s, N, 100))(streams)
     for i in range(3):
         real = sc.sample(keys[i], P, N, TC)
         np.testing.assert_array_equal(noise[i], real.measurement_noise)
@@ -64,7 +67,7 @@ def test_keys_threefry_cannot_slice_fall_back_to_the_arrays():
     assert sc.stream(key, P, N, TC) is None
     c = get_controller("fl")
     kw = dict(t_final=0.3, dt=TC)
-    got = run_one_terms(c, c.default_gains(), sc, key, P, REF, **kw)
+    got = run_one_terms(c, c.default_gains(), sc, key, P, REF, stream=True, **kw)
     want = run_terms(ensemble_rollout(c, c.default_gains(), sc, key[None], P, REF, **kw))
     for k in TERMS:
         np.testing.assert_allclose(got.terms[k], want[k][0], rtol=1e-12)
@@ -93,7 +96,7 @@ def test_forward_mode_memory_does_not_grow_with_the_batch_horizon_product():
         def peak(t_final):
             def cost(kp):
                 terms = ensemble_terms(c, g0.replace(kp=kp), sc, keys, P, REF,
-                                       t_final=t_final, dt=TC).terms
+                                       t_final=t_final, dt=TC, stream=True).terms
                 return sum(jnp.mean(v) for v in terms.values())
 
             ma = jax.jit(jax.jacfwd(cost)).lower(jnp.asarray(g0.kp)).compile()

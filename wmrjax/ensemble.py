@@ -71,16 +71,19 @@ def run_one_terms(controller: Any, gains: Any, scenario: Any, key: Array,
                   nominal: RobotParams, reference: Reference, *, t_final: float, dt: float,
                   control_period: float | None = None, offset0: Array | None = None,
                   bound: DivergenceBound = DEFAULT_BOUND,
-                  checkpoint_every: int | None = None) -> RunTerms:
+                  checkpoint_every: int | None = None, stream: bool = False) -> RunTerms:
     """:func:`run_one` through :func:`~wmrjax.rollout.rollout_terms`: the tuning cost's
     terms of the run, with no per-sample record (same keyword arguments).
 
-    The noise and disturbance are made inside the loop
-    (:meth:`~wmrjax.scenarios.Scenario.stream`), so nothing of size ``N`` exists per run;
-    with keys :mod:`wmrjax.threefry` cannot slice, they are drawn as arrays first.
+    ``stream=True``: the noise and disturbance are made inside the loop, a segment at a
+    time (:meth:`~wmrjax.scenarios.Scenario.stream`), so nothing of size ``N`` exists per
+    run: memory flat in the horizon, but ~1.35x slower rollouts on CPU at batch 16
+    (measured; the per-segment draws land in a transposing fusion XLA-CPU does not
+    vectorise). With keys :mod:`wmrjax.threefry` cannot slice, the arrays are used.
     """
     grid = make_time_grid(t_final, dt, control_period)
-    drawn = scenario.stream(key, nominal, grid.n_samples, grid.control_period)
+    drawn = scenario.stream(key, nominal, grid.n_samples, grid.control_period) \
+        if stream else None
     if drawn is None:
         return _run(rollout_terms, controller, gains, scenario, key, nominal, reference,
                     t_final=t_final, dt=dt, control_period=control_period, offset0=offset0,
@@ -108,7 +111,8 @@ def ensemble_rollout(controller: Any, gains: Any, scenario: Any, keys: Array,
 def ensemble_terms(controller: Any, gains: Any, scenario: Any, keys: Array,
                    nominal: RobotParams, reference: Reference, **kwargs: Any) -> RunTerms:
     """``vmap`` of :func:`run_one_terms` over ``keys``: batched :class:`RunTerms` (leading
-    axis n), memory independent of the horizon. What the tuner differentiates."""
+    axis n), with no per-sample record (``stream=True``: none of the inputs either, so
+    memory independent of the horizon). What the tuner differentiates."""
     make_time_grid(kwargs["t_final"], kwargs["dt"], kwargs.get("control_period"))
     return jax.vmap(lambda k: run_one_terms(controller, gains, scenario, k, nominal,
                                             reference, **kwargs))(keys)

@@ -278,11 +278,8 @@ def _rollout(controller: Controller, gains: Any, plant: RobotParams, reference: 
     terms = plant_terms(plant)
 
     def sample_step(carry, xs):
-        state, cstate, alive, diverged_at, sums, stream_x = carry
-        ref_k, noise_k, dist_k, heading_k, index = xs
-        if inputs is not None:
-            noise_k = inputs.noise_at(index)
-            stream_x, dist_k = inputs.disturbance_at(stream_x, index)
+        state, cstate, alive, diverged_at, sums = carry
+        ref_k, noise_k, dist_k, heading_k = xs
         meas = state + noise_k
         torque, cstate_new, signals = controller.step(gains, cstate, nominal, meas, ref_k, tc)
         torque = jnp.asarray(torque, dtype)
@@ -312,19 +309,36 @@ def _rollout(controller: Controller, gains: Any, plant: RobotParams, reference: 
                                              cstate)
         signals = {k: jnp.where(still, v, 0.0) for k, v in signals.items()}
         if record:
-            carry_next = (next_state, cstate_next, still, diverged_at, sums, stream_x)
+            carry_next = (next_state, cstate_next, still, diverged_at, sums)
             return carry_next, (state, out_torque, signals)
         sums = running.update(sums, ref_k.q - state[0:2],
                               running.heading_error(heading_k, state[2]), out_torque)
-        return (next_state, cstate_next, still, diverged_at, sums, stream_x), None
+        return (next_state, cstate_next, still, diverged_at, sums), None
 
     sums0 = None if record else running.start(dtype)
-    stream0 = None if inputs is None else inputs.start()
-    carry0 = (state0, cstate0, jnp.asarray(True), jnp.asarray(jnp.inf, dtype), sums0, stream0)
+    carry0 = (state0, cstate0, jnp.asarray(True), jnp.asarray(jnp.inf, dtype), sums0)
     # The model heading is only read in the loop when the terms are accumulated there.
-    xs = (ref, measurement_noise, disturbance, None if record else heading_model,
-          None if inputs is None else jnp.arange(n, dtype=jnp.uint32))
-    if checkpoint_every is None:
+    xs = (ref, measurement_noise, disturbance, None if record else heading_model)
+    if inputs is not None:
+        # Segments of the loop, each drawing its own inputs first (a block of samples at a
+        # time: vectorised, and O(segment) memory), checkpointed if asked.
+        seg = checkpoint_every or sqrt_segment(n)
+
+        def streamed(c, xs_seg):
+            inner, stream_x = c
+            (ref_seg, _, _, heading_seg), b = xs_seg
+            stream_x, noise_seg, dist_seg = inputs.block(stream_x, b, seg)
+            inner, ys_seg = jax.lax.scan(sample_step, inner,
+                                         (ref_seg, noise_seg, dist_seg, heading_seg))
+            return (inner, stream_x), ys_seg
+
+        if checkpoint_every is not None:
+            streamed = jax.checkpoint(streamed)
+        split = jax.tree_util.tree_map(lambda x: x.reshape(n // seg, seg, *x.shape[1:]), xs)
+        (carry, _), ys = jax.lax.scan(streamed, (carry0, inputs.start()),
+                                      (split, jnp.arange(n // seg, dtype=jnp.uint32)))
+        ys = jax.tree_util.tree_map(lambda y: y.reshape(n, *y.shape[2:]), ys)
+    elif checkpoint_every is None:
         carry, ys = jax.lax.scan(sample_step, carry0, xs)
     else:
         seg = checkpoint_every
@@ -336,7 +350,7 @@ def _rollout(controller: Controller, gains: Any, plant: RobotParams, reference: 
         split = jax.tree_util.tree_map(lambda x: x.reshape(n // seg, seg, *x.shape[1:]), xs)
         carry, ys = jax.lax.scan(segment, carry0, split)
         ys = jax.tree_util.tree_map(lambda y: y.reshape(n, *y.shape[2:]), ys)
-    final, _, alive, diverged_at, sums, _ = carry
+    final, _, alive, diverged_at, sums = carry
     if sums is not None:  # not record
         return RunTerms(terms=running.finish(sums, n, jnp.asarray(tc, dtype)),
                         final_state=final, diverged=~alive, diverged_at=diverged_at)

@@ -73,7 +73,7 @@ cache; inside a caller's ``jit`` / ``vmap`` it is simply traced in.
 ``stream`` gives the same realisation with its noise and disturbance as a
 :class:`~wmrjax.streams.InputStream` that the loop evaluates sample by sample (the noise
 bit-identical, the disturbance equal to rounding): no ``(n_ctrl, ...)`` arrays at all,
-which is what :func:`wmrjax.ensemble.ensemble_terms` (the tuner) uses.
+which :func:`wmrjax.ensemble.ensemble_terms` uses with ``stream=True``.
 
 dtype: everything a realisation holds has JAX's default float dtype (float32 unless
 ``jax_enable_x64`` is on).
@@ -643,7 +643,8 @@ class Scenario:
             noise_std=jnp.asarray(self.measurement_noise_std, dtype), bias=bias,
             band_std=jnp.asarray(self.disturbance_std, dtype),
             bound=jnp.asarray(self.resolved_disturbance_bound, dtype),
-            A=A, B=B, d=d, gain=gain, x0=x0,
+            A=A, B=B, d=d, gain=gain, x0=x0, cutoff=float(self.disturbance_cutoff),
+            period=float(period),
             noise=max(self.measurement_noise_std) > 0.0, band=band,
             clip=self._disturbed)
         return plant, offset, stream

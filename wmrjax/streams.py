@@ -22,6 +22,7 @@ from __future__ import annotations
 
 from typing import Any
 
+import jax
 import jax.numpy as jnp
 
 from wmrjax import threefry
@@ -58,6 +59,8 @@ class InputStream:
     noise: bool = static_field(default=False)
     band: bool = static_field(default=False)
     clip: bool = static_field(default=False)
+    cutoff: float = static_field(default=1.0)
+    period: float = static_field(default=1.0)
 
     def noise_at(self, k: Array) -> Array:
         """Measurement noise of sample ``k``, (5,): row ``k`` of the ``(N, 5)`` array."""
@@ -71,17 +74,57 @@ class InputStream:
         """The filter state before sample 0, (2, 2) (zeros when there is no filter)."""
         return self.x0
 
-    def disturbance_at(self, x: Array, k: Array) -> tuple[Array, Array]:
-        """``(x_next, D_k)``: the filter state after sample ``k`` and the disturbance (2,)."""
+    def block(self, x: Array, b: Array, size: int) -> tuple[Array, Array, Array]:
+        """Samples ``b size .. (b + 1) size - 1`` of both inputs, drawn flat and filtered a
+        sub-block at a time (a loop that draws a few numbers per step runs XLA-CPU's small,
+        unvectorised kernels: 1.6-2.4x slower rollouts at batch 8-16, measured).
+
+        Args:
+            x: filter state before the block (2, 2); b: block index (traced); size: static.
+        Returns:
+            ``(x_next, noise (size, 5), disturbance (size, 2))``.
+        """
         dtype = self.bias.dtype
-        out = self.bias
+        b = jnp.asarray(b, jnp.uint32)
+        if self.noise:
+            z = threefry.normal_elements(self.noise_key, b * jnp.uint32(5 * size), 5 * size,
+                                         dtype)
+            # Scaled while flat: a (size, 5)-shaped consumer would pull the hash into a
+            # loop with a minor dimension of 5, which XLA-CPU does not vectorise.
+            noise = (z * jnp.tile(self.noise_std, size)).reshape(size, 5)
+        else:
+            noise = jnp.zeros((size, 5), dtype)
+        out = jnp.broadcast_to(self.bias, (size, 2))
         if self.band:
-            # Row k + 2 of the (N + 2, 2) white draw (rows 0, 1 gave the initial state).
-            first = (jnp.asarray(k, jnp.uint32) + jnp.uint32(2)) * jnp.uint32(2)
-            u = threefry.normal_elements(self.band_key, first, 2, dtype)
-            y = x[:, 0] + self.d * u
-            x = x @ self.A.T + u[:, None] * self.B[None, :]
+            # Rows b size + 2 .. of the (N + 2, 2) white draw (rows 0, 1: the initial state).
+            first = (b * jnp.uint32(size) + jnp.uint32(2)) * jnp.uint32(2)
+            u = threefry.normal_elements(self.band_key, first, 2 * size, dtype)
+            x, y = _filter(x, u.reshape(size, 2), self.cutoff, self.period, dtype)
             out = out + self.band_std * (self.gain * y)
         if self.clip:
             out = jnp.clip(out, -self.bound, self.bound)
-        return x, out
+        return x, noise, out
+
+
+def _sub_block(size: int, largest: int = 64) -> int:
+    """The largest divisor of ``size`` that is at most ``largest`` (the filter's step)."""
+    return max(d for d in range(1, min(size, largest) + 1) if size % d == 0)
+
+
+def _filter(x: Array, u: Array, cutoff: float, period: float, dtype: Any
+            ) -> tuple[Array, Array]:
+    """The Butterworth filter over ``u`` (size, wheel) from state ``x`` (wheel, state), a
+    sub-block of samples per step (``wmrjax.scenarios._block_filter``): ``(x_end, y)``."""
+    from wmrjax.scenarios import _block_filter  # the scenario owns its filter design
+
+    size = u.shape[0]
+    k = _sub_block(size)
+    H, O, AK, R = (jnp.asarray(v, dtype) for v in _block_filter(cutoff, period, k))
+    blocks = u.reshape(size // k, k, 2)
+
+    def step(xs: Array, ub: Array) -> tuple[Array, Array]:
+        y = H @ ub + O @ xs.T  # (k, wheel)
+        return xs @ AK.T + (R @ ub).T, y
+
+    x, y = jax.lax.scan(step, x, blocks)
+    return x, y.reshape(size, 2)
