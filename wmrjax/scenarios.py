@@ -428,7 +428,6 @@ def _band_limited_noise(
     """
     _, _, _, L, gain = _filter_design(cutoff, period)
     K = _FILTER_BLOCK
-    H, O, AK, R = (jnp.asarray(v, dtype) for v in _block_filter(cutoff, period, K))
     # One draw (cheaper to compile under vmap than two): the first two rows give the
     # stationary initial state of each wheel's filter, the rest is the white input.
     z = threefry.normal(key, (n_ctrl + 2, _N_WHEEL), dtype)
@@ -436,15 +435,29 @@ def _band_limited_noise(
     n_blocks = -(-n_ctrl // K)
     # Zeros after the last input: the filter is causal, so they change no kept output.
     white = jnp.pad(z[2:], ((0, n_blocks * K - n_ctrl), (0, 0)))
-    u = white.reshape(n_blocks, K, _N_WHEEL)
-    drive = jnp.einsum("sj,bjw->bws", R, u)  # (block, wheel, state): R u per block
+    _, y = _run_filter(x0, white, cutoff, period, K, dtype)
+    return jnp.asarray(gain, dtype) * y[:n_ctrl]
+
+
+def _run_filter(x0: jax.Array, u: jax.Array, cutoff: float, period: float, block: int,
+                dtype: Any) -> tuple[jax.Array, jax.Array]:
+    """The filter over ``u`` (samples, wheel), a whole number of ``block``-sample blocks,
+    from the state ``x0`` (wheel, state): ``(x_end, y)`` with ``y`` (samples, wheel).
+
+    Only the block-start states go through a sequential loop; the outputs are two matrix
+    products (:func:`_block_filter`). Used by the drawn arrays and by the streams.
+    """
+    H, O, AK, R = (jnp.asarray(v, dtype) for v in _block_filter(cutoff, period, block))
+    n_blocks = u.shape[0] // block
+    ub = u.reshape(n_blocks, block, _N_WHEEL)
+    drive = jnp.einsum("sj,bjw->bws", R, ub)  # (block, wheel, state): R u per block
 
     def step(x: jax.Array, w: jax.Array) -> tuple[jax.Array, jax.Array]:
         return x @ AK.T + w, x
 
-    _, starts = jax.lax.scan(step, x0, drive, unroll=8)  # (block, wheel, state)
-    y = jnp.einsum("ij,bjw->biw", H, u) + jnp.einsum("is,bws->biw", O, starts)
-    return jnp.asarray(gain, dtype) * y.reshape(n_blocks * K, _N_WHEEL)[:n_ctrl]
+    x_end, starts = jax.lax.scan(step, x0, drive, unroll=8)  # (block, wheel, state)
+    y = jnp.einsum("ij,bjw->biw", H, ub) + jnp.einsum("is,bws->biw", O, starts)
+    return x_end, y.reshape(n_blocks * block, _N_WHEEL)
 
 
 # ---------------------------------------------------------------------------- scenario
@@ -630,20 +643,18 @@ class Scenario:
         offset = _gaussian(keys["offset"], self.initial_offset_std, (), dtype)
         bias = self._disturbance_bias(keys["disturbance_bias"], dtype)
         band = max(self.disturbance_std) > 0.0
-        # Without a band-limited part the filter is never run: zeros stand in for it.
-        design = _filter_design(self.disturbance_cutoff, period) if band else (
-            np.zeros((2, 2)), np.zeros(2), np.zeros(()), np.zeros((2, 2)), np.zeros(()))
-        A, B, d, L, gain = (jnp.asarray(v, dtype) for v in design)
-        x0 = jnp.zeros((_N_WHEEL, 2), dtype)
+        gain, x0 = jnp.zeros((), dtype), jnp.zeros((_N_WHEEL, 2), dtype)
         if band:  # the first two rows of the (N + 2, 2) draw, as _band_limited_noise
+            _, _, _, L, g = _filter_design(self.disturbance_cutoff, period)
+            gain = jnp.asarray(g, dtype)
             z = threefry.normal_elements(keys["disturbance_band"], jnp.uint32(0), 4, dtype)
-            x0 = _filter_start(z.reshape(2, _N_WHEEL), L)
+            x0 = _filter_start(z.reshape(2, _N_WHEEL), jnp.asarray(L, dtype))
         stream = InputStream(
             noise_key=keys["measurement"], band_key=keys["disturbance_band"],
             noise_std=jnp.asarray(self.measurement_noise_std, dtype), bias=bias,
             band_std=jnp.asarray(self.disturbance_std, dtype),
             bound=jnp.asarray(self.resolved_disturbance_bound, dtype),
-            A=A, B=B, d=d, gain=gain, x0=x0, cutoff=float(self.disturbance_cutoff),
+            gain=gain, x0=x0, cutoff=float(self.disturbance_cutoff),
             period=float(period),
             noise=max(self.measurement_noise_std) > 0.0, band=band,
             clip=self._disturbed)

@@ -1,19 +1,21 @@
-"""A realisation's per-sample inputs drawn inside the time loop instead of before it.
+"""A realisation's inputs drawn inside the time loop, a segment at a time, instead of
+before it.
 
 :meth:`wmrjax.scenarios.Scenario.sample` draws a run's measurement noise ``(N, 5)`` and
 torque disturbance ``(N, 2)`` as arrays, which the loop then reads: ``O(N)`` memory per
-run. :meth:`wmrjax.scenarios.Scenario.stream` returns an :class:`InputStream` instead,
-which makes sample ``k`` of both at step ``k`` from the same random numbers:
+run. :meth:`wmrjax.scenarios.Scenario.stream` returns an :class:`InputStream` instead;
+:func:`wmrjax.rollout.rollout_terms` then runs its loop in segments and draws each
+segment's samples first, from the same random numbers:
 
-* the measurement noise is **bit-identical** to the array's row ``k`` (Threefry counters
-  ``5 k .. 5 k + 4`` of the same key, see :mod:`wmrjax.threefry`);
-* the disturbance runs the same Butterworth filter one sample at a time from the same
-  white input and initial state (the array is filtered 64 samples at a time), so it equals
-  the array's row ``k`` to rounding (float64: ~1e-12; float32: ~1e-3 of one standard
-  deviation, the float32 accuracy of either recursion).
+* the measurement noise is **bit-identical** to the array's rows (Threefry counters
+  ``5 k .. 5 k + 4`` for sample ``k``, see :mod:`wmrjax.threefry`);
+* the disturbance runs the same Butterworth filter from the same white input and initial
+  state, in other blocks, so it equals the array to rounding (float64: ~1e-12; float32:
+  the float32 accuracy of the filter, ~1e-3 of one standard deviation).
 
-With it, :func:`wmrjax.rollout.rollout_terms` needs memory independent of the horizon
-(except the reference samples, shared by all runs). Streams need Threefry keys under
+Memory is then independent of the horizon, except for the reference samples (shared by a
+batch). Measured cost: ~1.35x slower rollouts on CPU at batch 16 (docs/performance.md),
+which is why the tuner does not use it by default. Streams need Threefry keys under
 ``jax_threefry_partitionable`` (JAX's default); :meth:`~wmrjax.scenarios.Scenario.stream`
 returns ``None`` otherwise and callers fall back to the arrays.
 """
@@ -22,7 +24,6 @@ from __future__ import annotations
 
 from typing import Any
 
-import jax
 import jax.numpy as jnp
 
 from wmrjax import threefry
@@ -39,10 +40,11 @@ class InputStream:
 
     Leaves (one run; a batch adds leading axes): ``noise_key`` and ``band_key`` (typed or
     raw Threefry keys), ``noise_std`` (5,), ``bias`` (2,) N m (already drawn), ``band_std``
-    (2,) N m, ``bound`` (2,) N m, the filter ``A`` (2, 2), ``B`` (2,), ``d`` (), ``gain`` ()
-    and its initial state ``x0`` (wheel, state) = (2, 2). Static: which components are
-    drawn (``noise``, ``band``, ``clip``), mirroring the zero components of
-    :meth:`~wmrjax.scenarios.Scenario.sample` (nothing is drawn for a zero magnitude).
+    (2,) N m, ``bound`` (2,) N m, the filter's output ``gain`` () and initial state ``x0``
+    (wheel, state) = (2, 2). Static: which components are drawn (``noise``, ``band``,
+    ``clip``), mirroring the zero components of :meth:`~wmrjax.scenarios.Scenario.sample`
+    (nothing is drawn for a zero magnitude), and the filter's ``cutoff`` (Hz) and
+    ``period`` (s).
     """
 
     noise_key: Array
@@ -51,9 +53,6 @@ class InputStream:
     bias: Array
     band_std: Array
     bound: Array
-    A: Array
-    B: Array
-    d: Array
     gain: Array
     x0: Array
     noise: bool = static_field(default=False)
@@ -89,9 +88,7 @@ class InputStream:
         if self.noise:
             z = threefry.normal_elements(self.noise_key, b * jnp.uint32(5 * size), 5 * size,
                                          dtype)
-            # Scaled while flat: a (size, 5)-shaped consumer would pull the hash into a
-            # loop with a minor dimension of 5, which XLA-CPU does not vectorise.
-            noise = (z * jnp.tile(self.noise_std, size)).reshape(size, 5)
+            noise = self.noise_std * z.reshape(size, 5)
         else:
             noise = jnp.zeros((size, 5), dtype)
         out = jnp.broadcast_to(self.bias, (size, 2))
@@ -113,18 +110,8 @@ def _sub_block(size: int, largest: int = 64) -> int:
 
 def _filter(x: Array, u: Array, cutoff: float, period: float, dtype: Any
             ) -> tuple[Array, Array]:
-    """The Butterworth filter over ``u`` (size, wheel) from state ``x`` (wheel, state), a
-    sub-block of samples per step (``wmrjax.scenarios._block_filter``): ``(x_end, y)``."""
-    from wmrjax.scenarios import _block_filter  # the scenario owns its filter design
+    """The Butterworth filter over ``u`` (size, wheel) from state ``x`` (wheel, state), in
+    sub-blocks that divide ``size`` (``wmrjax.scenarios._run_filter``): ``(x_end, y)``."""
+    from wmrjax.scenarios import _run_filter  # the scenario owns its filter design
 
-    size = u.shape[0]
-    k = _sub_block(size)
-    H, O, AK, R = (jnp.asarray(v, dtype) for v in _block_filter(cutoff, period, k))
-    blocks = u.reshape(size // k, k, 2)
-
-    def step(xs: Array, ub: Array) -> tuple[Array, Array]:
-        y = H @ ub + O @ xs.T  # (k, wheel)
-        return xs @ AK.T + (R @ ub).T, y
-
-    x, y = jax.lax.scan(step, x, blocks)
-    return x, y.reshape(size, 2)
+    return _run_filter(x, u, cutoff, period, _sub_block(u.shape[0]), dtype)
