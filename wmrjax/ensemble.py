@@ -43,16 +43,27 @@ def initial_state(reference: Reference, offset: Array) -> Array:
 def _run(simulate: Any, controller: Any, gains: Any, scenario: Any, key: Array,
          nominal: RobotParams, reference: Reference, *, t_final: float, dt: float,
          control_period: float | None = None, offset0: Array | None = None,
-         bound: DivergenceBound = DEFAULT_BOUND, checkpoint_every: int | None = None) -> Any:
-    """``simulate`` (:func:`rollout` or :func:`rollout_terms`) on the realisation of ``key``."""
+         bound: DivergenceBound = DEFAULT_BOUND, checkpoint_every: int | None = None,
+         stream: bool = False) -> Any:
+    """``simulate`` (:func:`rollout` or :func:`rollout_terms`) on the realisation of ``key``;
+    ``stream``: its inputs as an :class:`~wmrjax.streams.InputStream` when the key allows
+    (only :func:`rollout_terms` takes one), else as arrays."""
     grid = make_time_grid(t_final, dt, control_period)
-    real = scenario.sample(key, nominal, grid.n_samples, grid.control_period)
-    offset = real.state_offset if offset0 is None else real.state_offset + offset0
+    drawn = scenario.stream(key, nominal, grid.n_samples, grid.control_period) \
+        if stream else None
+    if drawn is None:
+        real = scenario.sample(key, nominal, grid.n_samples, grid.control_period)
+        plant, offset = real.plant, real.state_offset
+        inputs: dict[str, Any] = dict(disturbance=real.disturbance,
+                                      measurement_noise=real.measurement_noise)
+    else:
+        plant, offset, streamed = drawn
+        inputs = dict(inputs=streamed)
+    offset = offset if offset0 is None else offset + offset0
     return simulate(
-        controller, gains, real.plant, reference, nominal, t_final=t_final, dt=dt,
-        control_period=control_period, state0=initial_state(reference, offset),
-        disturbance=real.disturbance, measurement_noise=real.measurement_noise, bound=bound,
-        checkpoint_every=checkpoint_every,
+        controller, gains, plant, reference, nominal, t_final=t_final, dt=dt,
+        control_period=control_period, state0=initial_state(reference, offset), bound=bound,
+        checkpoint_every=checkpoint_every, **inputs,
     )
 
 
@@ -81,19 +92,9 @@ def run_one_terms(controller: Any, gains: Any, scenario: Any, key: Array,
     (measured; the per-segment draws land in a transposing fusion XLA-CPU does not
     vectorise). With keys :mod:`wmrjax.threefry` cannot slice, the arrays are used.
     """
-    grid = make_time_grid(t_final, dt, control_period)
-    drawn = scenario.stream(key, nominal, grid.n_samples, grid.control_period) \
-        if stream else None
-    if drawn is None:
-        return _run(rollout_terms, controller, gains, scenario, key, nominal, reference,
-                    t_final=t_final, dt=dt, control_period=control_period, offset0=offset0,
-                    bound=bound, checkpoint_every=checkpoint_every)
-    plant, offset, inputs = drawn
-    offset = offset if offset0 is None else offset + offset0
-    return rollout_terms(
-        controller, gains, plant, reference, nominal, t_final=t_final, dt=dt,
-        control_period=control_period, state0=initial_state(reference, offset),
-        inputs=inputs, bound=bound, checkpoint_every=checkpoint_every)
+    return _run(rollout_terms, controller, gains, scenario, key, nominal, reference,
+                t_final=t_final, dt=dt, control_period=control_period, offset0=offset0,
+                bound=bound, checkpoint_every=checkpoint_every, stream=stream)
 
 
 def ensemble_rollout(controller: Any, gains: Any, scenario: Any, keys: Array,

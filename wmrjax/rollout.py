@@ -30,6 +30,7 @@ import numpy as np
 from wmrjax import running
 from wmrjax.controllers.base import Controller
 from wmrjax.dynamics import PlantTerms, plant_terms, state_derivative
+from wmrjax.metrics import wrap_angle
 from wmrjax.params import RobotParams
 from wmrjax.reference import Reference, model_heading
 from wmrjax.running import RunTerms
@@ -312,7 +313,7 @@ def _rollout(controller: Controller, gains: Any, plant: RobotParams, reference: 
             carry_next = (next_state, cstate_next, still, diverged_at, sums)
             return carry_next, (state, out_torque, signals)
         sums = running.update(sums, ref_k.q - state[0:2],
-                              running.heading_error(heading_k, state[2]), out_torque)
+                              wrap_angle(heading_k - state[2]), out_torque)
         return (next_state, cstate_next, still, diverged_at, sums), None
 
     sums0 = None if record else running.start(dtype)

@@ -30,7 +30,7 @@ from typing import Any
 
 import jax.numpy as jnp
 
-from wmrjax.metrics import _safe_sqrt, wrap_angle
+from wmrjax.metrics import _safe_sqrt
 from wmrjax.pytree import pytree_dataclass
 
 __all__ = ["RunTerms", "RunningSums", "finish", "start", "update"]
@@ -80,7 +80,8 @@ def start(dtype: Any) -> RunningSums:
 def update(acc: RunningSums, position_error: Array, heading_error: Array,
            torque: Array) -> RunningSums:
     """Add sample ``k``: ``position_error`` (2,) m, ``heading_error`` () rad (already
-    wrapped), ``torque`` (2,) N m as recorded (0 once diverged)."""
+    wrapped, :func:`wmrjax.metrics.wrap_angle`), ``torque`` (2,) N m as recorded (0 once
+    diverged)."""
     jump = jnp.where(acc.started, jnp.abs(torque - acc.last_torque), 0.0)
     x = jnp.stack([position_error[0] ** 2 + position_error[1] ** 2, heading_error**2,
                    jump[0], jump[1], torque[0] ** 2, torque[1] ** 2])
@@ -90,11 +91,6 @@ def update(acc: RunningSums, position_error: Array, heading_error: Array,
     c = (t - acc.total) - y
     return RunningSums(total=t, compensation=c, last_torque=torque,
                        started=jnp.asarray(True))
-
-
-def heading_error(heading_model: Array, theta: Array) -> Array:
-    """``wrap(θ_model - θ)`` in (-π, π], rad (as :func:`wmrjax.metrics.heading_error`)."""
-    return wrap_angle(heading_model - theta)
 
 
 def finish(acc: RunningSums, n_samples: int, period: Array) -> dict[str, Array]:
