@@ -226,3 +226,71 @@ def test_forward_mode_and_reverse_mode_agree():
 def test_smooth_rejects_unsupported_defuzzification():
     with pytest.raises(ValueError, match="smooth variant supports"):
         paper_engine(defuzzification="bisector").smooth(0.0, 0.0)
+
+
+@pytest.mark.parametrize("and_op", ["min", "prod"])
+def test_stacked_form_with_three_inputs_and_missing_rules(and_op):
+    """The stacked form spreads each input's grades to the rule slots by one-hot products
+    and conjoins them left to right: with three inputs of different sizes, trapezoids and
+    ``-1`` (no rule) entries it equals the exact engine (exact ops) and the unrolled
+    smooth code (smooth ops)."""
+    from wmrjax.fuzzy.ops import EXACT, SmoothOps
+    from wmrjax.fuzzy.stacked import stacked_output
+
+    x1 = FuzzyVariable("x1", -2.0, 2.0, (trapezoid("L", -3.0, -2.0, -1.0, 0.0),
+                                         triangle("M", -1.0, 0.0, 1.0),
+                                         trapezoid("H", 0.0, 1.0, 2.0, 3.0)))
+    x2 = FuzzyVariable("x2", 0.0, 10.0, (trapezoid("A", 0.0, 0.0, 2.0, 4.0),
+                                         triangle("B", 2.0, 4.0, 6.0),
+                                         triangle("C", 4.0, 6.5, 8.0),
+                                         trapezoid("D", 6.0, 8.0, 10.0, 10.0)))
+    x3 = FuzzyVariable("x3", -1.0, 1.0, (triangle("lo", -2.0, -1.0, 0.5),
+                                         triangle("hi", -0.5, 1.0, 2.0)))
+    out = PAPER.output  # seven triangles, two overlapping at a time: closed form
+    rng = np.random.default_rng(5)
+    rules = rng.integers(0, len(out.sets), size=(3, 4, 2))
+    rules[rng.random(rules.shape) < 0.25] = -1
+    e = MamdaniEngine((x1, x2, x3), out, rules, and_op=and_op)
+    assert e._smooth_has_closed_form()
+    pts = [jnp.asarray(rng.uniform(lo - 0.5, hi + 0.5, 300))
+           for lo, hi in ((-2, 2), (0, 10), (-1, 1))]
+    exact = jax.jit(lambda *x: stacked_output(e, list(x), EXACT))(*pts)
+    np.testing.assert_allclose(exact, jax.jit(e.__call__)(*pts), rtol=0, atol=1e-13)
+    # Where no rule fires the smooth output is 0/0 (both forms give the midpoint only if
+    # every strength cancels to exactly 0, which jit's rewriting need not preserve), so
+    # the smooth forms are compared where some rule clearly fires.
+    fires = np.asarray(jnp.max(e.levels(*pts), axis=-1)) > 0.1
+    assert 100 < fires.sum() < 300
+    for tau in (0.2, 0.02):
+        st = jax.jit(lambda *x, t=tau: stacked_output(e, list(x), SmoothOps(t, x[0].dtype)))
+        un = jax.jit(lambda *x, t=tau: e._smooth_unrolled(list(x), jnp.asarray(t)))
+        np.testing.assert_allclose(np.asarray(st(*pts))[fires], np.asarray(un(*pts))[fires],
+                                   rtol=0, atol=1e-13)
+
+
+def test_few_points_are_evaluated_point_by_point_with_the_same_values_and_derivatives():
+    """A call on 2-4 points (a controller's one per axis) takes its value point by point
+    and its partials from one stacked evaluation: value, gradient and forward-mode
+    derivatives equal those of the same points inside one large call and under vmap."""
+    rng = np.random.default_rng(3)
+    pts = rng.uniform(-1.3, 1.3, (16, 3, 2))  # 16 members, 3 points each
+    s, d = jnp.asarray(pts[..., 0]), jnp.asarray(pts[..., 1])
+    flat = PAPER.smooth(s.ravel(), d.ravel(), temperature=0.05).reshape(16, 3)
+
+    def few(si, di, t=0.05):  # (3,) points: the point-by-point path
+        return PAPER.smooth(si, di, temperature=t)
+
+    np.testing.assert_allclose(jax.jit(jax.vmap(few))(s, d), flat, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(few(s[0], d[0]), flat[0], rtol=0, atol=1e-14)
+
+    def weighted(f):
+        w = jnp.asarray([1.0, -2.0, 0.5])
+        return lambda si, di: jnp.sum(w * f(si, di))
+
+    big = jax.vmap(jax.grad(weighted(lambda a, b: PAPER.smooth(a, b, temperature=0.05)),
+                            argnums=(0, 1)))(s, d)
+    rev = jax.jit(jax.vmap(jax.grad(weighted(few), argnums=(0, 1))))(s, d)
+    fwd = jax.jit(jax.vmap(jax.jacfwd(weighted(few), argnums=(0, 1))))(s, d)
+    for got in (rev, fwd):
+        for a, b in zip(got, big):
+            np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-13)

@@ -108,16 +108,18 @@ class FuzzySlidingModeController(Controller):
         else:
             ds = ds_raw
         x_s, x_ds = s / gains.g_s, ds / gains.g_ds
-        # One engine call per axis, on scalars: under ``vmap`` each call then works on
-        # (batch,) arrays. A single call on the (2,) pair becomes (batch, 2) arrays whose
-        # minor dimension of 2 defeats XLA's vectorisation: ~15x slower per evaluation
-        # inside the rollout's scan (tuning/benchmark.py, docs/performance.md).
-        def engine(x: Any, dx: Any) -> Any:
-            if self.engine == "exact":
-                return self.rules(x, dx)
-            return self.rules.smooth(x, dx, temperature=gains.temperature)
-
-        u_f = jnp.stack([engine(x_s[i], x_ds[i]) for i in range(2)])
+        if self.engine == "exact":
+            # One engine call per axis, on scalars: under ``vmap`` each call then works on
+            # (batch,) arrays. A single call on the (2,) pair becomes (batch, 2) arrays
+            # whose minor dimension of 2 defeats XLA's vectorisation: ~15x slower per
+            # evaluation inside the rollout's scan (tuning/benchmark.py,
+            # docs/performance.md).
+            u_f = jnp.stack([self.rules(x_s[i], x_ds[i]) for i in range(2)])
+        else:
+            # One call on the pair: the smooth engine evaluates its value point by point
+            # (the same vectorisation as above) but takes the partial derivatives of both
+            # axes from one stacked evaluation, half the kernels per step of a gradient.
+            u_f = self.rules.smooth(x_s, x_ds, temperature=gains.temperature)
         w = -gains.kf * u_f
         torque = sliding_mode_torque(nominal, meas, ref, gains.kp, gains.ki, gains.kd, e, edot, w)
         return torque, (e_int + e * dt, s, ds), {"s": s, "ds": ds, "u_f": u_f}

@@ -261,6 +261,10 @@ class MamdaniEngine:
         return plan is not None and plan.smooth_ok
 
 
+#: Largest point count the smooth value is evaluated point by point for (see _smooth_flat).
+_POINTWISE_MAX = 4
+
+
 @functools.partial(jax.custom_jvp, nondiff_argnums=(0, 1))
 def _smooth_flat(engine: MamdaniEngine, quad_cells: int, tau: Array, *xs: Array) -> Array:
     """Smooth output for flat inputs.
@@ -271,6 +275,15 @@ def _smooth_flat(engine: MamdaniEngine, quad_cells: int, tau: Array, *xs: Array)
     it computes the same function (same formulas and pairing; tested to 1e-12).
     """
     if engine._smooth_has_closed_form():
+        n = xs[0].shape[0]
+        if 1 < n <= _POINTWISE_MAX:
+            # A few points, as a controller's one per axis: evaluated point by point so
+            # that under vmap each evaluation works on a (batch,) vector, which XLA
+            # vectorises; a (batch, n) array with a minor dimension of 2 it does not
+            # (~15x slower per evaluation inside a rollout). The derivatives of all the
+            # points still come from one stacked evaluation (_smooth_flat_jvp).
+            return jnp.stack([engine._smooth_unrolled([x[i] for x in xs], tau)
+                              for i in range(n)])
         return engine._smooth_unrolled(list(xs), tau)
     return stacked_output(engine, list(xs), SmoothOps(tau, xs[0].dtype), quad_cells)
 

@@ -147,6 +147,8 @@ def take_rows(x: Array, idx: Any, axis: int = 0) -> Array:
 
     A plain ``jnp.take`` (an XLA gather): measured faster here, forward and reverse, than
     a one-hot matmul (1.5x) or static slices + concatenate (6x, whose transposes are pads).
+    For the rows of the levels (a few per output set) this still holds within noise; for
+    the grades, which feed many slots, see :func:`_strengths`.
     """
     return jnp.take(x, np.asarray(idx, dtype=int).reshape(-1), axis=axis)
 
@@ -166,18 +168,44 @@ def halving_reduce(x: Array, op: Any, axis: int = 1) -> Array:
 
 
 def _strengths(engine: Any, xs: list[Array], ops: Any) -> tuple[Array, int]:
-    """Rule strengths by slot, ``(n_out, G, N)``."""
+    """Rule strengths by slot, ``(n_out, G, N)``.
+
+    Each input's grades ``(n_k, N)`` are first spread to the slots by a one-hot matrix
+    product (:func:`_premise_selectors`, ``(n_out*G, n_k)``), then the slots' premises are
+    conjoined elementwise. A gather from the full grid of premises would do the same, but
+    XLA fuses the grade formulas into the gather and recomputes them for every slot that
+    reads them, element by element: that gather was ~60 % of the time of the engine's
+    JVP at 64 points (two kernels of ~300 us). The product needs its operand in memory,
+    so the grades are computed once (the whole JVP: ~2.3x less kernel time at 64 points,
+    ~2x faster gradient at 1024). Empty slots have zero rows: both premises are 0 and
+    the zero-preserving conjunction fires exactly 0.
+    """
     mus = [_grades(v, x, ops) for v, x in zip(engine.inputs, xs)]
     conj = ops.min_nn if engine.and_op == "min" else (lambda p, q: p * q)
-    w = mus[0]
-    for m in mus[1:]:
-        # full grid of premises: (n1*...*nk, N) x (n_{k+1}, N) -> (n1*...*n_{k+1}, N)
-        w = conj(w[:, None, :], m[None, :, :]).reshape(-1, w.shape[-1])
-    w = jnp.concatenate([w, jnp.zeros_like(w[:1])], axis=0)  # row R: "no rule"
     sizes = tuple(len(v.sets) for v in engine.inputs)
     n_out = len(engine.output.sets)
-    idx, g2 = _slots(engine.rules, sizes, n_out)
-    return take_rows(w, idx).reshape(n_out, g2, -1), g2
+    g2 = _slots(engine.rules, sizes, n_out)[1]
+    w = None
+    for m, sel in zip(mus, _premise_selectors(engine.rules, sizes, n_out)):
+        # a selection: exact in any precision (one product by 1.0 per entry)
+        g = jnp.dot(jnp.asarray(sel, m.dtype), m, precision=jax.lax.Precision.HIGHEST)
+        # left fold over the inputs, as the unrolled engine's memoised prefixes
+        w = g if w is None else conj(w, g)
+    assert w is not None  # an engine has at least one input
+    return w.reshape(n_out, g2, -1), g2
+
+
+@functools.lru_cache(maxsize=256)
+def _premise_selectors(rules: tuple, sizes: tuple[int, ...], n_out: int) -> list[np.ndarray]:
+    """Per input ``k``, the ``(n_out*G, n_k)`` one-hot matrix: slot -> its premise set."""
+    idx, _ = _slots(rules, sizes, n_out)
+    total = int(np.prod(sizes))
+    out = [np.zeros((idx.size, n)) for n in sizes]
+    for slot, flat in enumerate(idx):
+        if flat < total:  # else an empty slot: zero rows
+            for k, i in enumerate(np.unravel_index(int(flat), sizes)):
+                out[k][slot, i] = 1.0
+    return out
 
 
 # ------------------------------------------------------------------ structured centroid
