@@ -83,28 +83,29 @@ def test_inputs_and_arrays_together_are_refused():
         rollout_terms(c, c.default_gains(), P, REF, t_final=0.1, dt=TC, inputs=object())
 
 
-def test_forward_mode_memory_does_not_grow_with_the_batch_horizon_product():
-    """With the inputs streamed, what grows with the horizon is only the reference samples,
-    shared by the batch: the growth from 0.5 s to 2 s is the same for 2 and 4 runs."""
+def test_forward_mode_memory_is_flat_in_the_horizon():
+    """With the inputs streamed and the reference sampled per segment, forward-mode memory
+    does not depend on the horizon at a fixed segment length: the same bytes for 0.5 s and
+    4 s (8x the samples), for 2 and 4 runs. With the default ~sqrt(N) segments it grows
+    as sqrt(N) (one segment's inputs), against N for the pre-drawn arrays."""
     c = get_controller("smc").smooth()
     g0 = c.default_gains()
     sc = get_scenario("paper")
 
-    def growth(n_runs):
+    def peak(n_runs, t_final, **kw):
         keys = jax.random.split(jax.random.key(1), n_runs)
 
-        def peak(t_final):
-            def cost(kp):
-                terms = ensemble_terms(c, g0.replace(kp=kp), sc, keys, P, REF,
-                                       t_final=t_final, dt=TC, stream=True).terms
-                return sum(jnp.mean(v) for v in terms.values())
+        def cost(kp):
+            terms = ensemble_terms(c, g0.replace(kp=kp), sc, keys, P, REF,
+                                   t_final=t_final, dt=TC, **kw).terms
+            return sum(jnp.mean(v) for v in terms.values())
 
-            ma = jax.jit(jax.jacfwd(cost)).lower(jnp.asarray(g0.kp)).compile()
-            return ma.memory_analysis().temp_size_in_bytes
+        ma = jax.jit(jax.jacfwd(cost)).lower(jnp.asarray(g0.kp)).compile()
+        return ma.memory_analysis().temp_size_in_bytes
 
-        return peak(2.0) - peak(0.5)
-
-    two, four = growth(2), growth(4)
-    assert abs(four - two) <= 0.05 * two, (two, four)
-    # ~10 shared float64 reference values per sample (q, qd, qdd, heading, t, model heading)
-    assert two < 1500 * 8 * 16, two
+    for n_runs in (2, 4):
+        assert peak(n_runs, 0.5, stream=True, checkpoint_every=50) == \
+            peak(n_runs, 4.0, stream=True, checkpoint_every=50)
+    streamed = peak(4, 4.0, stream=True) - peak(4, 0.5, stream=True)
+    drawn = peak(4, 4.0) - peak(4, 0.5)
+    assert 0 < streamed < drawn / 50, (streamed, drawn)

@@ -87,3 +87,31 @@ def test_bad_width_and_dtype():
         TF.random_bits(jax.random.PRNGKey(0), (3,), 16)
     with pytest.raises(ValueError, match="dtype"):
         TF.uniform(jax.random.PRNGKey(0), (3,), jnp.float16)
+
+
+@pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64])
+def test_elements_contiguous_strided_and_on_a_grid_equal_those_of_jax_random(dtype):
+    """normal_elements reads any elements of a draw: a contiguous run, a column (one
+    stride), and both columns of a block of rows, column-major (a grid of strides), each
+    bit-identical to the same elements of jax.random.normal, with ``first`` traced."""
+    key = jax.random.key(23)
+    ref = np.asarray(jax.jit(lambda k: jax.random.normal(k, (400, 2), dtype))(key))
+    flat = ref.reshape(-1)
+
+    @jax.jit
+    def draws(k, first):
+        return (TF.normal_elements(k, first, 37, dtype),
+                TF.normal_elements(k, first + 1, 50, dtype, step=2),
+                TF.normal_elements(k, first, (2, 60), dtype, step=(1, 2)))
+
+    for first in (0, 2 * 113, 2 * 339):
+        run, column, block = draws(key, jnp.uint32(first))
+        _same(run, flat[first:first + 37])
+        _same(column, np.ascontiguousarray(flat[first + 1:first + 101:2]))
+        _same(block, np.ascontiguousarray(ref[first // 2:first // 2 + 60].T))
+
+
+@pytest.mark.parametrize("count, step", [(5, 0), (5, -1), (5, 1.5), ((2, 5), 2), ((2, 5), (1,))])
+def test_bad_element_strides_are_a_clear_error(count, step):
+    with pytest.raises(ValueError, match="step must be one positive int per axis"):
+        TF.normal_elements(jax.random.key(0), 0, count, jnp.float32, step=step)

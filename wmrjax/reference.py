@@ -40,6 +40,7 @@ __all__ = [
     "Waypoints",
     "get_reference",
     "model_heading",
+    "model_heading_step",
     "paper_reference",
 ]
 
@@ -127,23 +128,31 @@ def model_heading(reference: Reference, t: Array, a: Array, theta0: Array | None
     if theta0 is None:
         theta0 = reference.heading(t[0])
 
-    def rate(tt: Array, th: Array) -> Array:
-        _, qd, _ = reference.derivatives(tt)
-        return -(qd[0] * jnp.cos(th) + qd[1] * jnp.sin(th)) / a
-
     def step(th: Array, tt: tuple[Array, Array]) -> tuple[Array, Array]:
-        t0, t1 = tt
-        h = t1 - t0
-        k1 = rate(t0, th)
-        k2 = rate(t0 + h / 2, th + h / 2 * k1)
-        k3 = rate(t0 + h / 2, th + h / 2 * k2)
-        k4 = rate(t1, th + h * k3)
-        new = th + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        new = model_heading_step(reference, th, tt[0], tt[1], a)
         return new, new
 
     theta0 = jnp.asarray(theta0, dtype=t.dtype)
     _, rest = jax.lax.scan(step, theta0, (t[:-1], t[1:]))
     return jnp.concatenate([theta0[None], rest])
+
+
+def model_heading_step(reference: Reference, theta: Array, t0: Array, t1: Array,
+                       a: Array) -> Array:
+    """One RK4 step of :func:`model_heading`'s ODE, from ``theta`` (rad) at ``t0`` to
+    ``t1`` (s): what a loop that makes the model heading as it goes (the streamed rollout)
+    runs per sample, with the same operations as the whole-grid integration."""
+
+    def rate(tt: Array, th: Array) -> Array:
+        _, qd, _ = reference.derivatives(tt)
+        return -(qd[0] * jnp.cos(th) + qd[1] * jnp.sin(th)) / a
+
+    h = t1 - t0
+    k1 = rate(t0, theta)
+    k2 = rate(t0 + h / 2, theta + h / 2 * k1)
+    k3 = rate(t0 + h / 2, theta + h / 2 * k2)
+    k4 = rate(t1, theta + h * k3)
+    return theta + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
 
 
 def _check_positive(owner: str, **values: Any) -> None:
@@ -352,3 +361,4 @@ def get_reference(name: str, params: Any = None) -> Reference:
     if name not in REFERENCES:
         raise ValueError(f"unknown reference {name!r}; allowed: {', '.join(REFERENCES)}")
     return REFERENCES[name](params)
+

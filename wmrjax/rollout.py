@@ -32,7 +32,7 @@ from wmrjax.controllers.base import Controller
 from wmrjax.dynamics import PlantTerms, plant_terms, state_derivative
 from wmrjax.metrics import wrap_angle
 from wmrjax.params import RobotParams
-from wmrjax.reference import Reference, model_heading
+from wmrjax.reference import Reference, model_heading, model_heading_step
 from wmrjax.running import RunTerms
 from wmrjax.streams import InputStream
 from wmrjax.trajectory import Trajectory
@@ -258,10 +258,20 @@ def _rollout(controller: Controller, gains: Any, plant: RobotParams, reference: 
     dtype = jnp.result_type(float)
     n, tc = grid.n_samples, grid.control_period
     t = jnp.arange(n, dtype=dtype) * jnp.asarray(tc, dtype)
-    ref = reference.sample(t)
-    heading_model = model_heading(reference, t, nominal.a)
+    if inputs is None:
+        ref = reference.sample(t)
+        heading_model = model_heading(reference, t, nominal.a)
+        ref0 = jax.tree_util.tree_map(lambda x: x[0], ref)
+    else:
+        # Streamed: nothing of length N, the reference included. Each segment samples
+        # its stretch of the reference, and the loop carries the model heading, advancing
+        # it one RK4 step per sample (model_heading_step: the whole-grid integration's
+        # operations, so the same numbers).
+        assert not record, "streamed inputs are for rollout_terms"
+        ref0 = jax.tree_util.tree_map(lambda x: x[0], reference.sample(t[:1]))
+        heading0 = jnp.asarray(reference.heading(t[0]), dtype)
     if state0 is None:
-        state0 = jnp.concatenate([ref.q[0], ref.heading[0][None], ref.qd[0]])
+        state0 = jnp.concatenate([ref0.q, ref0.heading[None], ref0.qd])
     state0 = jnp.asarray(state0, dtype)
     if inputs is None:
         if disturbance is None:
@@ -272,7 +282,6 @@ def _rollout(controller: Controller, gains: Any, plant: RobotParams, reference: 
     else:  # made in the loop from the stream: the loop reads the sample index instead
         noise0 = inputs.noise_at(0)
 
-    ref0 = jax.tree_util.tree_map(lambda x: x[0], ref)
     cstate0 = controller.init(gains, nominal, state0 + noise0, ref0, tc)
 
     # The plant's constants once, not in every RK stage (see PlantTerms: why).
@@ -318,28 +327,45 @@ def _rollout(controller: Controller, gains: Any, plant: RobotParams, reference: 
 
     sums0 = None if record else running.start(dtype)
     carry0 = (state0, cstate0, jnp.asarray(True), jnp.asarray(jnp.inf, dtype), sums0)
-    # The model heading is only read in the loop when the terms are accumulated there.
-    xs = (ref, measurement_noise, disturbance, None if record else heading_model)
     if inputs is not None:
         # Segments of the loop, each drawing its own inputs first (a block of samples at a
         # time: vectorised, and O(segment) memory), checkpointed if asked.
         seg = checkpoint_every or sqrt_segment(n)
+        tc_ = jnp.asarray(tc, dtype)
 
-        def streamed(c, xs_seg):
-            inner, stream_x = c
-            (ref_seg, _, _, heading_seg), b = xs_seg
-            stream_x, noise_seg, dist_seg = inputs.block(stream_x, b, seg)
-            inner, ys_seg = jax.lax.scan(sample_step, inner,
-                                         (ref_seg, noise_seg, dist_seg, heading_seg))
-            return (inner, stream_x), ys_seg
+        def streamed(c, _):
+            inner, heading, stream_x, b = c
+            stream_x, z_seg, d_seg = inputs.draw_block(stream_x, b, seg)
+            k_seg = b.astype(jnp.int32) * seg + jnp.arange(seg, dtype=jnp.int32)
+            ref_seg = reference.sample(k_seg.astype(dtype) * tc_)
+
+            # The segment's inputs are read by index, not scanned over: as scan inputs
+            # they would be transposed to time-major under vmap, and XLA fuses the draw
+            # into that transpose, which it emits element by element (unvectorised).
+            def indexed_step(c, xs_j):
+                inner, heading = c
+                ref_k, j, k = xs_j
+                noise_k, dist_k = inputs.read(z_seg, d_seg, j)
+                inner, _ = sample_step(inner, (ref_k, noise_k, dist_k, heading))
+                t_next = (k + 1).astype(dtype) * tc_
+                heading = model_heading_step(reference, heading, ref_k.t, t_next, nominal.a)
+                return (inner, heading), None
+
+            (inner, heading), _ = jax.lax.scan(
+                indexed_step, (inner, heading), (ref_seg, jnp.arange(seg), k_seg))
+            return (inner, heading, stream_x, b + jnp.uint32(1)), None
 
         if checkpoint_every is not None:
             streamed = jax.checkpoint(streamed)
-        split = jax.tree_util.tree_map(lambda x: x.reshape(n // seg, seg, *x.shape[1:]), xs)
-        (carry, _), ys = jax.lax.scan(streamed, (carry0, inputs.start()),
-                                      (split, jnp.arange(n // seg, dtype=jnp.uint32)))
-        ys = jax.tree_util.tree_map(lambda y: y.reshape(n, *y.shape[2:]), ys)
-    elif checkpoint_every is None:
+        # The segment index rides in the carry (not an arange to scan over), so nothing
+        # in the program grows with N.
+        (carry, _, _, _), _ = jax.lax.scan(
+            streamed, (carry0, heading0, inputs.start(), jnp.uint32(0)), None,
+            length=n // seg)
+        return _finish(carry, n, tc, dtype)
+    # The model heading is only read in the loop when the terms are accumulated there.
+    xs = (ref, measurement_noise, disturbance, None if record else heading_model)
+    if checkpoint_every is None:
         carry, ys = jax.lax.scan(sample_step, carry0, xs)
     else:
         seg = checkpoint_every
@@ -351,12 +377,18 @@ def _rollout(controller: Controller, gains: Any, plant: RobotParams, reference: 
         split = jax.tree_util.tree_map(lambda x: x.reshape(n // seg, seg, *x.shape[1:]), xs)
         carry, ys = jax.lax.scan(segment, carry0, split)
         ys = jax.tree_util.tree_map(lambda y: y.reshape(n, *y.shape[2:]), ys)
-    final, _, alive, diverged_at, sums = carry
-    if sums is not None:  # not record
-        return RunTerms(terms=running.finish(sums, n, jnp.asarray(tc, dtype)),
-                        final_state=final, diverged=~alive, diverged_at=diverged_at)
+    if not record:
+        return _finish(carry, n, tc, dtype)
+    final, _, alive, diverged_at, _ = carry
     states, torques, signals = ys
     return Trajectory(
         t=t, state=states, reference=ref, heading_model=heading_model, torque=torques,
         signals=signals, final_state=final, diverged=~alive, diverged_at=diverged_at,
     )
+
+
+def _finish(carry: Any, n: int, tc: float, dtype: Any) -> RunTerms:
+    """The :class:`RunTerms` of a loop that accumulated its terms (not ``record``)."""
+    final, _, alive, diverged_at, sums = carry
+    return RunTerms(terms=running.finish(sums, n, jnp.asarray(tc, dtype)),
+                    final_state=final, diverged=~alive, diverged_at=diverged_at)

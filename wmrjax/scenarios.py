@@ -440,22 +440,30 @@ def _band_limited_noise(
 
 
 def _run_filter(x0: jax.Array, u: jax.Array, cutoff: float, period: float, block: int,
-                dtype: Any) -> tuple[jax.Array, jax.Array]:
+                dtype: Any, wheel_major: bool = False) -> tuple[jax.Array, jax.Array]:
     """The filter over ``u`` (samples, wheel), a whole number of ``block``-sample blocks,
     from the state ``x0`` (wheel, state): ``(x_end, y)`` with ``y`` (samples, wheel).
+    ``wheel_major``: ``u`` and ``y`` are (wheel, samples) instead (the streams' layout).
 
     Only the block-start states go through a sequential loop; the outputs are two matrix
     products (:func:`_block_filter`). Used by the drawn arrays and by the streams.
     """
     H, O, AK, R = (jnp.asarray(v, dtype) for v in _block_filter(cutoff, period, block))
-    n_blocks = u.shape[0] // block
-    ub = u.reshape(n_blocks, block, _N_WHEEL)
-    drive = jnp.einsum("sj,bjw->bws", R, ub)  # (block, wheel, state): R u per block
+    n_blocks = u.shape[1 if wheel_major else 0] // block
+    if wheel_major:
+        ub = u.reshape(_N_WHEEL, n_blocks, block)
+        drive = jnp.einsum("sj,wbj->bws", R, ub)  # (block, wheel, state): R u per block
+    else:
+        ub = u.reshape(n_blocks, block, _N_WHEEL)
+        drive = jnp.einsum("sj,bjw->bws", R, ub)
 
     def step(x: jax.Array, w: jax.Array) -> tuple[jax.Array, jax.Array]:
         return x @ AK.T + w, x
 
     x_end, starts = jax.lax.scan(step, x0, drive, unroll=8)  # (block, wheel, state)
+    if wheel_major:
+        y = jnp.einsum("ij,wbj->wbi", H, ub) + jnp.einsum("is,bws->wbi", O, starts)
+        return x_end, y.reshape(_N_WHEEL, n_blocks * block)
     y = jnp.einsum("ij,bjw->biw", H, ub) + jnp.einsum("is,bws->biw", O, starts)
     return x_end, y.reshape(n_blocks * block, _N_WHEEL)
 

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 from typing import Any
 
+import jax
 import jax.numpy as jnp
 
 from wmrjax import threefry
@@ -74,33 +75,52 @@ class InputStream:
         return self.x0
 
     def block(self, x: Array, b: Array, size: int) -> tuple[Array, Array, Array]:
-        """Samples ``b size .. (b + 1) size - 1`` of both inputs, drawn flat and filtered a
-        sub-block at a time (a loop that draws a few numbers per step runs XLA-CPU's small,
-        unvectorised kernels: 1.6-2.4x slower rollouts at batch 8-16, measured).
+        """Samples ``b size .. (b + 1) size - 1`` of both inputs, as arrays like
+        :meth:`~wmrjax.scenarios.Scenario.sample`'s rows: ``(x_next, noise (size, 5),
+        disturbance (size, 2))``. The loop reads :meth:`draw_block` directly instead.
 
         Args:
             x: filter state before the block (2, 2); b: block index (traced); size: static.
-        Returns:
-            ``(x_next, noise (size, 5), disturbance (size, 2))``.
+        """
+        x, z, d = self.draw_block(x, b, size)
+        return x, self.noise_std * z.reshape(size, 5), d.T
+
+    def draw_block(self, x: Array, b: Array, size: int) -> tuple[Array, Array, Array]:
+        """The block of :meth:`block` in the layouts the time loop reads fastest:
+        ``(x_next, z, d)`` with ``z`` the noise's unit normals, flat ``(5 size,)``, and
+        ``d`` the disturbance wheel-major ``(2, size)``; sample ``j`` of the block is
+        :meth:`read` ``(z, d, j)``.
+
+        Why these layouts: the draws are drawn flat and filtered a sub-block at a time, so
+        they are vectorised (a loop that draws a few numbers per step runs XLA-CPU's small,
+        unvectorised kernels: 1.6-2.4x slower rollouts at batch 8-16, measured). Row-major
+        ``(size, 5)`` / ``(size, 2)`` blocks would make XLA fuse the hash into a
+        reshape/transpose whose minor dimension is 5 or 2, emitted element by element
+        (3-5x slower draws); the loop instead reads each sample by index.
         """
         dtype = self.bias.dtype
         b = jnp.asarray(b, jnp.uint32)
         if self.noise:
             z = threefry.normal_elements(self.noise_key, b * jnp.uint32(5 * size), 5 * size,
                                          dtype)
-            noise = self.noise_std * z.reshape(size, 5)
         else:
-            noise = jnp.zeros((size, 5), dtype)
-        out = jnp.broadcast_to(self.bias, (size, 2))
+            z = jnp.zeros((5 * size,), dtype)
+        d = jnp.broadcast_to(self.bias[:, None], (2, size))
         if self.band:
-            # Rows b size + 2 .. of the (N + 2, 2) white draw (rows 0, 1: the initial state).
+            # Rows b size + 2 .. of the (N + 2, 2) white draw (rows 0, 1: the initial
+            # state), column-major: element 2 row + wheel.
             first = (b * jnp.uint32(size) + jnp.uint32(2)) * jnp.uint32(2)
-            u = threefry.normal_elements(self.band_key, first, 2 * size, dtype)
-            x, y = _filter(x, u.reshape(size, 2), self.cutoff, self.period, dtype)
-            out = out + self.band_std * (self.gain * y)
+            u = threefry.normal_elements(self.band_key, first, (2, size), dtype, step=(1, 2))
+            x, y = _filter(x, u, self.cutoff, self.period, dtype)
+            d = d + (self.band_std * self.gain)[:, None] * y
         if self.clip:
-            out = jnp.clip(out, -self.bound, self.bound)
-        return x, noise, out
+            d = jnp.clip(d, -self.bound[:, None], self.bound[:, None])
+        return x, z, d
+
+    def read(self, z: Array, d: Array, j: Array) -> tuple[Array, Array]:
+        """Sample ``j`` (traced) of a :meth:`draw_block` block: ``(noise (5,), dist (2,))``."""
+        noise = self.noise_std * jax.lax.dynamic_slice_in_dim(z, 5 * j, 5)
+        return noise, jax.lax.dynamic_index_in_dim(d, j, axis=1, keepdims=False)
 
 
 def _sub_block(size: int, largest: int = 64) -> int:
@@ -110,8 +130,9 @@ def _sub_block(size: int, largest: int = 64) -> int:
 
 def _filter(x: Array, u: Array, cutoff: float, period: float, dtype: Any
             ) -> tuple[Array, Array]:
-    """The Butterworth filter over ``u`` (size, wheel) from state ``x`` (wheel, state), in
-    sub-blocks that divide ``size`` (``wmrjax.scenarios._run_filter``): ``(x_end, y)``."""
+    """The Butterworth filter over ``u`` (wheel, size) from state ``x`` (wheel, state), in
+    sub-blocks that divide ``size`` (``wmrjax.scenarios._run_filter``): ``(x_end, y)``,
+    ``y`` (wheel, size)."""
     from wmrjax.scenarios import _run_filter  # the scenario owns its filter design
 
-    return _run_filter(x, u, cutoff, period, _sub_block(u.shape[0]), dtype)
+    return _run_filter(x, u, cutoff, period, _sub_block(u.shape[1]), dtype, wheel_major=True)

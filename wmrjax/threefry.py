@@ -83,23 +83,30 @@ def _check_shape(shape: Any) -> tuple[int, ...]:
     return shape
 
 
-def _bits_flat(words: tuple[Array, Array], first: Array, count: int, width: int) -> Array:
-    """Bits of the flat elements ``first .. first + count - 1``, shape (count,).
+def _bits_flat(words: tuple[Array, Array], first: Array, count: Any, width: int,
+               step: Any = 1) -> Array:
+    """Bits of the flat elements ``first + sum_d i_d step_d`` over the index grid ``count``
+    (an int, or a shape with one ``step`` per axis): an array of that shape.
 
     Partitionable Threefry: element ``i`` (row-major) hashes the 64-bit counter ``(0, i)``.
     """
-    counter = jax.lax.iota(jnp.uint32, count) + jnp.asarray(first, jnp.uint32)
+    shape = (count,) if isinstance(count, int) else tuple(count)
+    steps = (step,) if isinstance(step, int) else tuple(step)
+    counter = jnp.asarray(first, jnp.uint32)
+    for axis, st in enumerate(steps):
+        i = jax.lax.broadcasted_iota(jnp.uint32, shape, axis)
+        counter = counter + (i if st == 1 else i * jnp.uint32(st))
     hi, lo = _threefry2x32(words[0], words[1], jnp.zeros_like(counter), counter)
     if width == 32:
         return hi ^ lo
     return (hi.astype(jnp.uint64) << np.uint64(32)) | lo.astype(jnp.uint64)
 
 
-def _uniform_flat(words: tuple[Array, Array], first: Array, count: int, dtype: Any,
-                  minval: Any, maxval: Any) -> Array:
+def _uniform_flat(words: tuple[Array, Array], first: Array, count: Any, dtype: Any,
+                  minval: Any, maxval: Any, step: Any = 1) -> Array:
     finfo = jnp.finfo(dtype)
     nbits, nmant = finfo.bits, finfo.nmant
-    bits = _bits_flat(words, first, count, nbits)
+    bits = _bits_flat(words, first, count, nbits, step)
     uint = bits.dtype
     # As jax.random: random mantissa under the exponent of 1.0, giving [1, 2), minus 1.
     one = np.array(1.0, dtype).view(uint)
@@ -110,10 +117,11 @@ def _uniform_flat(words: tuple[Array, Array], first: Array, count: int, dtype: A
     return jnp.maximum(lo, floats * (hi - lo) + lo)
 
 
-def _normal_flat(words: tuple[Array, Array], first: Array, count: int, dtype: Any) -> Array:
+def _normal_flat(words: tuple[Array, Array], first: Array, count: Any, dtype: Any,
+                 step: Any = 1) -> Array:
     # jax.random.normal: sqrt(2) erfinv(u), u uniform on (nextafter(-1, 0), 1).
     lo = np.nextafter(np.array(-1.0, dtype), np.array(0.0, dtype), dtype=dtype)
-    u = _uniform_flat(words, first, count, dtype, lo, np.array(1.0, dtype))
+    u = _uniform_flat(words, first, count, dtype, lo, np.array(1.0, dtype), step)
     return jnp.asarray(np.sqrt(2), dtype) * jax.lax.erf_inv(u)
 
 
@@ -183,18 +191,32 @@ def supports_elements(key: Array) -> bool:
     return _threefry_key_words(key) is not None
 
 
-def normal_elements(key: Array, first: Array, count: int, dtype: Any = float) -> Array:
+def normal_elements(key: Array, first: Array, count: int | tuple[int, ...],
+                    dtype: Any = float, step: int | tuple[int, ...] = 1) -> Array:
     """Elements ``first .. first + count - 1`` (row-major) of ``normal(key, shape, dtype)``
     for any ``shape`` holding them: shape ``(count,)``, bit-identical to those elements.
+
+    More generally, with ``count`` a shape and ``step`` one positive stride per axis,
+    element ``[i_0, i_1, ..]`` of the result is flat element ``first + sum_d i_d step_d``:
+    e.g. ``count=(2, n), step=(1, 2)`` gives both columns of ``n`` rows of an ``(m, 2)``
+    draw, column-major. A strided draw fuses into one vectorised loop, where slicing or
+    transposing a flat one makes XLA-CPU emit the hash element by element.
 
     ``first`` may be traced (e.g. a loop counter), so a loop can draw its sample ``k``
     where it needs it instead of reading a pre-drawn array. Raises ``ValueError`` for keys
     this module cannot reproduce (see :func:`supports_elements`).
     """
+    shape = tuple(count) if isinstance(count, tuple | list) else (count,)
+    steps = tuple(step) if isinstance(step, tuple | list) else (step,)
+    if len(steps) != len(shape) or not all(
+            isinstance(v, int | np.integer) and v >= 1 for v in steps):
+        raise ValueError(f"step must be one positive int per axis of count={count!r}, "
+                         f"got {step!r}")
+    shape, steps = tuple(int(v) for v in shape), tuple(int(v) for v in steps)
     dtype = _float_dtype(dtype)
     words = _threefry_key_words(key)
     if words is None:
         raise ValueError("normal_elements needs a Threefry key with "
                          "jax_threefry_partitionable=True (JAX's default); got "
                          f"{getattr(key, 'dtype', type(key))}")
-    return _normal_flat(words, first, int(count), dtype)
+    return _normal_flat(words, first, shape, dtype, steps)
