@@ -294,3 +294,33 @@ def test_few_points_are_evaluated_point_by_point_with_the_same_values_and_deriva
     for got in (rev, fwd):
         for a, b in zip(got, big):
             np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-13)
+
+
+@pytest.mark.parametrize(
+    "kw", [{}, {"implication": "prod"}, {"aggregation": "sum"}, {"and_op": "prod"},
+           {"defuzzification": "weighted_average"}],
+)
+def test_complex_step_partials_equal_the_stacked_forward_mode(kw):
+    """The input partials come from the complex step on the unrolled code; forward-mode
+    autodiff of the stacked form (an independent formulation) gives the same numbers, on
+    a grid with every breakpoint, outside the universe, and at several temperatures."""
+    from wmrjax.fuzzy.engine import _partials_fn
+    from wmrjax.fuzzy.ops import SmoothOps
+    from wmrjax.fuzzy.stacked import stacked_output
+
+    e = paper_engine(**kw)
+    assert e._smooth_has_closed_form()
+    s, d = S[::3, ::3].ravel(), D[::3, ::3].ravel()
+    cs = jax.jit(lambda t, a, b: _partials_fn(e, 64, False)(t, a, b)[1:])
+
+    @jax.jit
+    def stacked(t, a, b):
+        f = lambda a, b: stacked_output(e, [a, b], SmoothOps(t, a.dtype))  # noqa: E731
+        return (jax.jvp(f, (a, b), (jnp.ones_like(a), jnp.zeros_like(b)))[1],
+                jax.jvp(f, (a, b), (jnp.zeros_like(a), jnp.ones_like(b)))[1])
+
+    for tau in (0.2, 0.05, 1e-3):
+        for got, want in zip(cs(tau, s, d), stacked(tau, s, d)):
+            np.testing.assert_allclose(got, want, rtol=1e-11, atol=1e-11)
+    # a NaN temperature gives NaN partials (the conditional's other branch), not garbage
+    assert np.isnan(np.asarray(cs(jnp.nan, s[:3], d[:3]))).all()

@@ -92,6 +92,10 @@ def build_parser() -> OneLineParser:
     p.add_argument("--alpha", type=float, default=0.9, help="CVaR level [0.9]")
     p.add_argument("--grad-mode", default="auto", help="reverse, forward or auto [auto: "
                    "reverse, cheaper with >= 4 gains]")
+    p.add_argument("--inputs", default="stream", help="how each run's noise and disturbance "
+                   "are made: stream (in the loop, a segment at a time: memory independent "
+                   "of the horizon) or arrays (drawn before the loop) [stream]; the same "
+                   "numbers either way (to float rounding)")
     p.add_argument("--init", default=None, help="initial gains file (gains.json format)")
     p.add_argument("--heldout", type=int, default=64, help="held-out realisations [64]")
     p.add_argument("--eval-every", type=int, default=10,
@@ -127,6 +131,8 @@ def make_config(args: Any) -> dict[str, Any]:
     if args.grad_mode not in ("reverse", "forward", "auto"):
         raise CliError(f"--grad-mode={args.grad_mode!r} is not allowed; allowed: reverse, "
                        "forward, auto")
+    if args.inputs not in ("stream", "arrays"):
+        raise CliError(f"--inputs={args.inputs!r} is not allowed; allowed: stream, arrays")
     if args.objective not in ("mean", "cvar"):
         raise CliError(f"--objective={args.objective!r} is not allowed; allowed: mean, cvar")
     if not (0.0 <= args.alpha < 1.0):
@@ -182,7 +188,8 @@ def make_config(args: Any) -> dict[str, Any]:
         "budget": budget, "popsize": args.popsize, "lr": lr, "horizon": grid.t_final,
         "dt": grid.dt, "control_period": grid.control_period,
         "weights": dataclasses.asdict(weights), "objective": args.objective,
-        "alpha": args.alpha, "grad_mode": args.grad_mode, "init": args.init,
+        "alpha": args.alpha, "grad_mode": args.grad_mode, "inputs": args.inputs,
+        "init": args.init,
         "heldout": args.heldout, "eval_every": args.eval_every,
         "checkpoint_every": args.checkpoint_every, "seed": args.seed,
         "temperature": [t0, t1], "x64": bool(args.x64),
@@ -272,12 +279,16 @@ class Tuner:
                 g = dataclasses.replace(g, temperature=temperature)
             return g
 
+        # Runs saved before --inputs existed drew arrays: a resumed one goes on doing so.
+        stream = c.get("inputs", "arrays") == "stream"
+
         def terms_of(controller: Any, gains: Any, keys: Any, checkpoint: bool) -> Any:
-            # The terms accumulated in the loop (wmrjax.running): no per-sample record, so
-            # the gradient's memory does not grow with the horizon (flat in forward mode).
+            # The terms accumulated in the loop (wmrjax.running): no per-sample record; with
+            # the inputs streamed (wmrjax.streams) nothing of length N at all, so forward
+            # mode's memory is flat in the horizon and reverse mode's grows as sqrt(N).
             rt = ensemble_terms(controller, gains, self.scenario, keys, self.nominal,
                                 self.reference, checkpoint_every=seg if checkpoint else None,
-                                **kw)
+                                stream=stream, **kw)
             return rt.terms, rt.diverged
 
         self.gains_at = gains_at

@@ -13,9 +13,15 @@ segment's samples first, from the same random numbers:
   state, in other blocks, so it equals the array to rounding (float64: ~1e-12; float32:
   the float32 accuracy of the filter, ~1e-3 of one standard deviation).
 
-Memory is then independent of the horizon, except for the reference samples (shared by a
-batch). Measured cost: ~1.35x slower rollouts on CPU at batch 16 (docs/performance.md),
-which is why the tuner does not use it by default. Streams need Threefry keys under
+The rollout also samples the reference a segment at a time and carries the model
+heading, so nothing of length N is left: with a fixed segment length, forward-mode memory
+does not depend on the horizon at all, and with the default ~sqrt(N) segments it grows
+as one segment's inputs (tested). Speed: the same as the pre-drawn arrays for rollouts
+at batch 16 (SMC and FSMC, 40 s), which took reading each segment's draws by index in
+the layouts they are drawn in (:meth:`InputStream.draw_block`); the model heading's RK4
+step in the loop costs ~5 kernels per step, +10-30 % on SMC's forward-mode gradient,
+nothing measurable on FSMC's (docs/performance.md). The tuner streams by default
+(``--inputs stream``). Streams need Threefry keys under
 ``jax_threefry_partitionable`` (JAX's default); :meth:`~wmrjax.scenarios.Scenario.stream`
 returns ``None`` otherwise and callers fall back to the arrays.
 """

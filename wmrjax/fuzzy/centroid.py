@@ -243,7 +243,7 @@ def _cell_min_scaled(c: Cell, hf: Array, hg: Array) -> tuple[Array, Array]:
 
 def safe_ratio(num: Array, den: Array, default: float) -> Array:
     """``num / den`` where ``den > 0``, else ``default`` (NaN-free gradients both ways)."""
-    ok = den > 0
+    ok = jnp.real(den) > 0  # jnp.real: a no-op on real arrays (complex step: see ops)
     return jnp.where(ok, num / jnp.where(ok, den, jnp.ones_like(den)), default)
 
 

@@ -239,8 +239,9 @@ class MamdaniEngine:
         return _smooth_flat(self, quad_cells, tau, *flat).reshape(shape)
 
     def _smooth_unrolled(self, xs: list[Array], tau: Array) -> Array:
-        """Smooth value by the unrolled code (one fused loop); same math as stacked."""
-        ops = SmoothOps(tau, xs[0].dtype)
+        """Smooth value by the unrolled code (one fused loop); same math as stacked.
+        Complex ``xs`` give the complex step (see :func:`_partials_fn`)."""
+        ops = SmoothOps(tau, jnp.finfo(xs[0].dtype).dtype)  # the real dtype
         width = _slots(self.rules, tuple(len(v.sets) for v in self.inputs),
                        len(self.output.sets))[1]
         mus = [input_memberships(v, x, ops) for v, x in zip(self.inputs, xs)]
@@ -308,21 +309,36 @@ def _smooth_flat_jvp(engine: MamdaniEngine, quad_cells: int, primals: tuple, tan
 _smooth_flat.defjvp(_smooth_flat_jvp, symbolic_zeros=True)
 
 
+#: Imaginary step of the complex-step partials: far below any rounding of the inputs
+#: (so O(h^2) vanishes) and far above underflow once multiplied by the engine's slopes.
+_COMPLEX_STEP = 1e-20
+
+
 @functools.lru_cache(maxsize=64)
 def _partials_fn(engine: MamdaniEngine, quad_cells: int, with_tau: bool) -> Any:
     """``(tau, *xs) -> (du/dtau or None, du/dx_1, ...)``, each of the points' shape ``(N,)``.
 
-    Forward mode through the stacked form (forward mode through the unrolled code takes
-    minutes to compile inside a rollout). One JVP gives every input's partial: the points
-    are tiled once per input and each copy is pushed along its own input's direction (the
-    engine is pointwise, so the copies do not interact); ``du/dtau`` (a shared scalar)
-    needs a JVP of its own and is computed only when the temperature is differentiated.
+    The input partials, where the smooth closed form applies (the paper's engine): by
+    complex step on the unrolled code. The points are tiled once per input and copy ``k``
+    is evaluated at ``x_k + i h``: ``du/dx_k = Im u / h`` (``h = 1e-20``; exact to
+    rounding, the truncation error is ``O(h^2)``). The value's graph is kept (complex
+    elements instead of real ones), so XLA fuses it into a few loops, as it does the value:
+    inside a rollout's gradient at batch 16 this replaced ~100 kernels per step of the
+    stacked JVP (7 fusions against 46 for 2 x 32 points, ~5x faster alone). Forward-mode
+    autodiff of the unrolled code is no alternative: its tangent graph shares every primal
+    value, and XLA either splits it into ~1500 kernels or, fused, recomputes (20 ms for 32
+    points).
+
+    Otherwise (quadrature structures) and for ``du/dtau`` (a shared scalar, only when the
+    temperature is differentiated): forward mode through the stacked form. Forward mode
+    through the unrolled code would take minutes to compile inside a rollout.
 
     Under ``vmap`` (an ensemble of rollouts, each evaluating the engine on a few points)
     the default batching rule would give arrays ``(batch, rows, N)`` whose small minor
     dimensions XLA-CPU cannot vectorise; the custom rule folds the batch into the point
-    axis instead, ``(rows, batch * N)``, valid for the same pointwise reason.
+    axis instead, ``(rows, batch * N)``, valid because the engine is pointwise.
     """
+    complex_step = engine._smooth_has_closed_form()
 
     def stacked(tau: Array, *xs: Array) -> Array:
         return stacked_output(engine, list(xs), SmoothOps(tau, xs[0].dtype), quad_cells)
@@ -331,7 +347,22 @@ def _partials_fn(engine: MamdaniEngine, quad_cells: int, with_tau: bool) -> Any:
         m, n = len(xs), xs[0].shape[-1]
         tiled = tuple(jnp.tile(x, m) for x in xs)
         eye = jnp.repeat(jnp.eye(m, dtype=xs[0].dtype), n, axis=1)  # (m, m * n)
-        _, d = jax.jvp(lambda *v: stacked(tau, *v), tiled, tuple(eye))
+        if complex_step:
+            cdt = jnp.result_type(xs[0].dtype, jnp.complex64)
+            h = _COMPLEX_STEP
+            def step(tiled):
+                shifted = [(x + (1j * h) * e).astype(cdt) for x, e in zip(tiled, eye)]
+                return jnp.imag(engine._smooth_unrolled(shifted, tau)) * (1.0 / h)
+
+            # Behind a conditional, a boundary XLA does not fuse across: otherwise it fuses
+            # the ~4000-instruction loop into its consumer, which in forward mode
+            # broadcasts the partials over the tangent directions, and recomputes it for
+            # each one (FSMC forward-mode gradient, batch 16, 10 s: 8.0 s against 0.83 s).
+            # The predicate is runtime but always true unless tau is NaN, where ``step``
+            # gives NaN too: the same function.
+            d = jax.lax.cond(tau == tau, step, lambda t: jnp.full_like(t[0], jnp.nan), tiled)
+        else:
+            _, d = jax.jvp(lambda *v: stacked(tau, *v), tiled, tuple(eye))
         d_xs = tuple(d.reshape(m, n))
         d_tau = None
         if with_tau:

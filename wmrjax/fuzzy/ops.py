@@ -32,6 +32,13 @@ all the code (memberships, rule firing, the closed-form centroid):
     and its reverse pass still became ~1150 kernels (24 ms per gradient of a 1024-point
     batch, 20-40 s to compile). Only add/mul/compare/select here.
 
+Complex step: the smooth primitives also take complex arguments, branching on the real
+part, so the engine evaluated at ``x + i h`` (``h`` tiny) carries its exact derivative
+along in the imaginary part: ``Im f(x + i h) / h = f'(x)`` up to ``O(h^2)``, with no
+cancellation (Squire & Trapp 1998). Unlike autodiff, which doubles the graph and shares
+every primal value with its tangent, this keeps the graph of the value, which XLA fuses
+into a few loops; see :func:`wmrjax.fuzzy.engine._partials_fn`.
+
 The temperature is in units of membership grade (and of the shortest ramp length for the
 saturation and for vertical edges), so one value suits any universe.
 """
@@ -102,7 +109,10 @@ class SmoothOps:
 
     def _corner(self, t: Array, c: Array, inv4: Array) -> Array:
         # (t - c)_+^2 / (4 t): the quadratic that rounds a corner over a band of width t
-        g = jnp.maximum(t - c, 0.0)
+        g = t - c
+        if jnp.iscomplexobj(g):  # complex step: the branch by the real part
+            return jnp.where(jnp.real(g) > 0, g * g * inv4, jnp.zeros_like(g))
+        g = jnp.maximum(g, 0.0)
         return g * g * inv4
 
     def _minmax(self, a: Array, b: Array, upper: bool, t: Array, inv4: Array) -> Array:
@@ -111,7 +121,7 @@ class SmoothOps:
         # min and of |a - b| cancel exactly (derivative 1/2 each at a tie); jnp.minimum
         # and jnp.abs use unrelated tie conventions and would not.
         d = a - b
-        pos = d >= 0
+        pos = jnp.real(d) >= 0  # jnp.real: a no-op on real arrays (complex step: below)
         ad = jnp.where(pos, d, -d)
         corr = self._corner(t, ad, inv4)
         return jnp.where(pos, a, b) + corr if upper else jnp.where(pos, b, a) - corr
@@ -137,7 +147,8 @@ class SmoothOps:
         # The kink of |d| at 0 cancels against c(|d|) whatever the sign convention of
         # d|x|/dx at 0, so jnp.abs is safe here.
         sigma = a + b
-        ad = jnp.abs(a - b)
+        d = a - b
+        ad = jnp.where(jnp.real(d) >= 0, d, -d) if jnp.iscomplexobj(d) else jnp.abs(d)
         half = 0.5 * ad
         corr = self._corner(self.tau, ad, self.inv4) - self._corner(self.tau, sigma, self.inv4)
         if upper:
