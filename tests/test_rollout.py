@@ -144,6 +144,14 @@ def test_divergence_is_flagged_and_frozen():
     assert all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree_util.tree_leaves(tr))
 
 
+def test_stream_segment_is_the_divisor_nearest_256_on_a_log_scale():
+    from wmrjax.rollout import stream_segment
+
+    assert [stream_segment(n) for n in (40000, 80000, 500, 7, 30, 1)] == [250, 250, 250, 7,
+                                                                         30, 1]
+    assert stream_segment(40009) == 40009  # a prime: the whole run, not 40009 segments of 1
+
+
 def test_checkpointed_rollout_and_gradient_are_identical():
     from wmrjax.rollout import sqrt_segment
 

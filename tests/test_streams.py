@@ -85,9 +85,9 @@ def test_inputs_and_arrays_together_are_refused():
 
 def test_forward_mode_memory_is_flat_in_the_horizon():
     """With the inputs streamed and the reference sampled per segment, forward-mode memory
-    does not depend on the horizon at a fixed segment length: the same bytes for 0.5 s and
-    4 s (8x the samples), for 2 and 4 runs. With the default ~sqrt(N) segments it grows
-    as sqrt(N) (one segment's inputs), against N for the pre-drawn arrays."""
+    does not depend on the horizon with the default (fixed-length) segments: the same
+    bytes for 0.5 s and 4 s (8x the samples), for 2 and 4 runs. With ~sqrt(N) segments
+    it grows as sqrt(N) (one segment's inputs), against N for the pre-drawn arrays."""
     c = get_controller("smc").smooth()
     g0 = c.default_gains()
     sc = get_scenario("paper")
@@ -103,9 +103,13 @@ def test_forward_mode_memory_is_flat_in_the_horizon():
         ma = jax.jit(jax.jacfwd(cost)).lower(jnp.asarray(g0.kp)).compile()
         return ma.memory_analysis().temp_size_in_bytes
 
+    from wmrjax.rollout import stream_segment
+
+    assert stream_segment(500) == stream_segment(4000) == 250  # the default segments
     for n_runs in (2, 4):
-        assert peak(n_runs, 0.5, stream=True, checkpoint_every=50) == \
-            peak(n_runs, 4.0, stream=True, checkpoint_every=50)
-    streamed = peak(4, 4.0, stream=True) - peak(4, 0.5, stream=True)
+        assert peak(n_runs, 0.5, stream=True) == peak(n_runs, 4.0, stream=True)
+    # ~sqrt(N) segments (as checkpointed): one segment's inputs, against N for the arrays
+    streamed = peak(4, 4.0, stream=True, checkpoint_every=50) - \
+        peak(4, 0.5, stream=True, checkpoint_every=20)
     drawn = peak(4, 4.0) - peak(4, 0.5)
     assert 0 < streamed < drawn / 50, (streamed, drawn)

@@ -38,7 +38,7 @@ from wmrjax.streams import InputStream
 from wmrjax.trajectory import Trajectory
 
 __all__ = ["DivergenceBound", "TimeGrid", "make_time_grid", "rk4_step", "rollout", "rollout_terms",
-           "sqrt_segment"]
+           "sqrt_segment", "stream_segment"]
 
 Array = Any
 
@@ -180,16 +180,17 @@ def rollout_terms(
     """The same closed loop as :func:`rollout` (same arguments), returning only the tuning
     cost's terms (:class:`~wmrjax.running.RunTerms`), accumulated inside the loop.
 
-    Nothing per sample is recorded, so memory does not grow with the horizon: under
-    ``jax.jacfwd`` it is flat, and with ``checkpoint_every`` the reverse pass stores one
+    Nothing per sample is recorded; with ``checkpoint_every`` the reverse pass stores one
     carry per segment plus one segment's steps. The terms equal
     ``wmrjax.objective.run_terms(rollout(...))`` to rounding (tested in float64).
 
     ``inputs``: the realisation's noise and disturbance as an
     :class:`~wmrjax.streams.InputStream` (:meth:`wmrjax.scenarios.Scenario.stream`), made
-    sample by sample in the loop instead of read from ``(N, ...)`` arrays; then the
-    memory does not depend on the horizon at all, except for the reference samples
-    (shared by a batch). Not together with ``disturbance`` / ``measurement_noise``.
+    in the loop a segment at a time (``checkpoint_every`` samples, else
+    :func:`stream_segment`) instead of read from ``(N, ...)`` arrays, and the reference
+    sampled per segment too: then nothing of length N exists, and without
+    ``checkpoint_every`` (e.g. under ``jax.jacfwd``) memory does not depend on the
+    horizon at all (tested). Not together with ``disturbance`` / ``measurement_noise``.
     """
     if inputs is not None and (disturbance is not None or measurement_noise is not None):
         raise ValueError("rollout_terms: pass either inputs= (an InputStream) or the "
@@ -245,6 +246,17 @@ def sqrt_segment(n: int) -> int:
     divisors = [d for d in range(1, root + 1) if n % d == 0]
     divisors += [n // d for d in divisors]
     return min(divisors, key=lambda d: (abs(d - math.sqrt(n)), d))
+
+
+def stream_segment(n: int, target: int = 256) -> int:
+    """The divisor of ``n`` closest to ``target`` (on a log scale): the segment length of a
+    streamed loop that is not checkpointed. Fixed rather than ~sqrt(n), so the loop's
+    memory does not depend on the horizon at all; long enough that each segment's draws
+    are vectorised and its few kernels amortised."""
+    root = math.isqrt(n)
+    divisors = [d for d in range(1, root + 1) if n % d == 0]
+    divisors += [n // d for d in divisors]
+    return min(divisors, key=lambda d: (abs(math.log(d / target)), d))
 
 
 @partial(jax.jit, static_argnums=(0, 8, 9, 10, 11))
@@ -330,7 +342,7 @@ def _rollout(controller: Controller, gains: Any, plant: RobotParams, reference: 
     if inputs is not None:
         # Segments of the loop, each drawing its own inputs first (a block of samples at a
         # time: vectorised, and O(segment) memory), checkpointed if asked.
-        seg = checkpoint_every or sqrt_segment(n)
+        seg = checkpoint_every or stream_segment(n)
         tc_ = jnp.asarray(tc, dtype)
 
         def streamed(c, _):
