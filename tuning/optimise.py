@@ -53,9 +53,10 @@ PROG = "python -m tuning.optimise"
 
 DEFAULTS = {
     # per controller: (iters, batch, lr, temperature start, temperature end, horizon s).
-    # Sized so the default run ends in under 5 minutes on a 2-core CPU (FSMC: one
-    # gradient step over 8 x 20 s costs ~8 s there; its smooth engine's derivatives
-    # dominate, see docs/performance.md).
+    # Sized so the default run ends in under 5 minutes on a 2-core CPU (FSMC's were set
+    # when one gradient step over 8 x 20 s cost ~8 s there; since the engine's partials
+    # are taken by complex step it is ~1 s, and the default run takes ~1 minute; kept so
+    # results stay comparable, see docs/performance.md).
     "fl": (40, 16, 0.1, 1.0, 1.0, 40.0),
     "smc": (40, 16, 0.1, 0.05, 0.002, 40.0),
     "fsmc": (24, 8, 0.1, 0.1, 0.01, 20.0),

@@ -34,9 +34,10 @@ be a static argument of ``jax.jit`` or a static field of a controller.
 
 ``engine.smooth(x_1, ..., x_m, temperature=DEFAULT_TEMPERATURE)`` is the differentiable
 (C^1) surrogate of :mod:`wmrjax.fuzzy.smooth`; ``temperature`` may be traced. Its value
-comes from the same unrolled code as the exact engine, its derivatives from the stacked
-form of :mod:`wmrjax.fuzzy.stacked` (a ``jax.custom_jvp``), because XLA compiles the
-reverse pass of the unrolled graph very badly.
+comes from the same unrolled code as the exact engine; its derivatives (a
+``jax.custom_jvp``) from the complex step on that code or the stacked form of
+:mod:`wmrjax.fuzzy.stacked` (see :func:`_partials_fn`), because XLA compiles autodiff of
+the unrolled graph very badly.
 
 ``engine.evaluate(..., path="auto" | "structured" | "general")`` forces a centroid
 method: the *structured* closed form (chosen automatically when the output partition

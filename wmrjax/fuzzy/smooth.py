@@ -28,11 +28,14 @@ Hence:
   need only add/mul/compare/select.
 
 Evaluation: the value comes from the unrolled code (one fused loop, 5e7 evaluations/s in
-float32 on 2 CPU cores); derivatives (``grad``, ``jvp``, ``vmap`` of either) come from the
-same function written in stacked form (:mod:`wmrjax.fuzzy.stacked`) through a
-``jax.custom_jvp``, because XLA compiles the reverse pass of the unrolled graph badly
-(25-80 ms per 1024-point gradient, 20-60 s to compile) and that of the stacked graph well
-(~1.5 ms, ~2 s). Both forms agree to 1e-15 (tested).
+float32 on 2 CPU cores); derivatives (``grad``, ``jvp``, ``vmap`` of either) go through a
+``jax.custom_jvp`` as per-point partials times tangents: the input partials by complex step
+on the same unrolled code (complex elements, the value's graph, a few fused loops), the
+temperature's and those of structures without a closed form through the same function
+written in stacked form (:mod:`wmrjax.fuzzy.stacked`), because XLA compiles autodiff of the
+unrolled graph badly (reverse: 25-80 ms per 1024-point gradient, 20-60 s to compile;
+forward: ~1500 kernels). The forms agree to 1e-15 (value) and 1e-11 (partials; tested).
+See :func:`wmrjax.fuzzy.engine._partials_fn`.
 
 ``tau`` is in units of membership grade (for the input saturation and vertical edges: of
 the shortest ramp length of the variable's sets). It may be a traced JAX scalar: annealing

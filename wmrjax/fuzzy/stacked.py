@@ -15,8 +15,11 @@ partly recomputes (25-80 ms per gradient of a 1024-point batch, 20-60 s to compi
 the graph has a few dozen nodes whatever the rule count: its gradient compiles in ~2 s and
 takes ~1.5 ms per 1024 points. Its forward pass is slower than the unrolled one (XLA-CPU
 handles the (rows, 1) constant columns poorly: ~5x at 1024 points, ~60x at 1e6), so the
-smooth engine takes its value from the unrolled code and its derivatives from here (see
-:mod:`wmrjax.fuzzy.smooth`). With the exact ops it reproduces the exact engine (tested).
+smooth engine takes its value from the unrolled code; its input partials now come from
+the complex step on that code where the closed form applies, and the rest of its
+derivatives from here (see :func:`wmrjax.fuzzy.engine._partials_fn`). Here is also the
+independent formulation the complex step is tested against. With the exact ops it
+reproduces the exact engine (tested).
 
 ``stacked_output(engine, xs, ops, quad_cells) -> Array`` (shape ``(N,)``)
 """
