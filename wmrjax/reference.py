@@ -39,6 +39,7 @@ __all__ = [
     "Reference",
     "Waypoints",
     "get_reference",
+    "heading_nodes",
     "model_heading",
     "model_heading_step",
     "paper_reference",
@@ -127,31 +128,44 @@ def model_heading(reference: Reference, t: Array, a: Array, theta0: Array | None
     t = jnp.asarray(t, dtype=jnp.result_type(float))
     if theta0 is None:
         theta0 = reference.heading(t[0])
+    # The reference's velocities at the RK4 nodes do not depend on theta: all at once.
+    nodes = heading_nodes(reference, t[:-1], t[1:])
 
-    def step(th: Array, tt: tuple[Array, Array]) -> tuple[Array, Array]:
-        new = model_heading_step(reference, th, tt[0], tt[1], a)
+    def step(th: Array, node: tuple) -> tuple[Array, Array]:
+        new = model_heading_step(th, node, a)
         return new, new
 
     theta0 = jnp.asarray(theta0, dtype=t.dtype)
-    _, rest = jax.lax.scan(step, theta0, (t[:-1], t[1:]))
+    _, rest = jax.lax.scan(step, theta0, nodes)
     return jnp.concatenate([theta0[None], rest])
 
 
-def model_heading_step(reference: Reference, theta: Array, t0: Array, t1: Array,
-                       a: Array) -> Array:
-    """One RK4 step of :func:`model_heading`'s ODE, from ``theta`` (rad) at ``t0`` to
-    ``t1`` (s): what a loop that makes the model heading as it goes (the streamed rollout)
-    runs per sample, with the same operations as the whole-grid integration."""
+def heading_nodes(reference: Reference, t0: Array, t1: Array) -> tuple[Array, ...]:
+    """What :func:`model_heading_step` needs of the reference for steps ``t0 -> t1``
+    (arrays of times, s): ``(h, qdot_d(t0), qdot_d(t0 + h/2), qdot_d(t1))``, shapes
+    ``t0.shape`` and ``t0.shape + (2,)``."""
+    h = t1 - t0
 
-    def rate(tt: Array, th: Array) -> Array:
-        _, qd, _ = reference.derivatives(tt)
+    def qd(tt: Array) -> Array:
+        flat = tt.reshape(-1)
+        return jax.vmap(lambda x: reference.derivatives(x)[1])(flat).reshape(*tt.shape, 2)
+
+    return h, qd(t0), qd(t0 + h / 2), qd(t1)
+
+
+def model_heading_step(theta: Array, node: tuple, a: Array) -> Array:
+    """One RK4 step of :func:`model_heading`'s ODE from ``theta`` (rad), with ``node`` one
+    step of :func:`heading_nodes`: what a loop that makes the model heading as it goes
+    (the streamed rollout) runs per sample, the same operations as the whole grid's."""
+    h, qd0, qdm, qd1 = node
+
+    def rate(qd: Array, th: Array) -> Array:
         return -(qd[0] * jnp.cos(th) + qd[1] * jnp.sin(th)) / a
 
-    h = t1 - t0
-    k1 = rate(t0, theta)
-    k2 = rate(t0 + h / 2, theta + h / 2 * k1)
-    k3 = rate(t0 + h / 2, theta + h / 2 * k2)
-    k4 = rate(t1, theta + h * k3)
+    k1 = rate(qd0, theta)
+    k2 = rate(qdm, theta + h / 2 * k1)
+    k3 = rate(qdm, theta + h / 2 * k2)
+    k4 = rate(qd1, theta + h * k3)
     return theta + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
 
 

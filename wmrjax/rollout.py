@@ -32,7 +32,7 @@ from wmrjax.controllers.base import Controller
 from wmrjax.dynamics import PlantTerms, plant_terms, state_derivative
 from wmrjax.metrics import wrap_angle
 from wmrjax.params import RobotParams
-from wmrjax.reference import Reference, model_heading, model_heading_step
+from wmrjax.reference import Reference, heading_nodes, model_heading, model_heading_step
 from wmrjax.running import RunTerms
 from wmrjax.streams import InputStream
 from wmrjax.trajectory import Trajectory
@@ -276,9 +276,9 @@ def _rollout(controller: Controller, gains: Any, plant: RobotParams, reference: 
         ref0 = jax.tree_util.tree_map(lambda x: x[0], ref)
     else:
         # Streamed: nothing of length N, the reference included. Each segment samples
-        # its stretch of the reference, and the loop carries the model heading, advancing
-        # it one RK4 step per sample (model_heading_step: the whole-grid integration's
-        # operations, so the same numbers).
+        # its stretch of the reference (and its velocities at the heading's RK4 nodes),
+        # and the loop carries the model heading, advancing it one RK4 step per sample
+        # (model_heading_step: the whole-grid integration's operations, the same numbers).
         assert not record, "streamed inputs are for rollout_terms"
         ref0 = jax.tree_util.tree_map(lambda x: x[0], reference.sample(t[:1]))
         heading0 = jnp.asarray(reference.heading(t[0]), dtype)
@@ -349,22 +349,23 @@ def _rollout(controller: Controller, gains: Any, plant: RobotParams, reference: 
             inner, heading, stream_x, b = c
             stream_x, z_seg, d_seg = inputs.draw_block(stream_x, b, seg)
             k_seg = b.astype(jnp.int32) * seg + jnp.arange(seg, dtype=jnp.int32)
-            ref_seg = reference.sample(k_seg.astype(dtype) * tc_)
+            t_seg = k_seg.astype(dtype) * tc_
+            ref_seg = reference.sample(t_seg)
+            # the reference at the heading's RK4 nodes, for the whole segment at once
+            nodes = heading_nodes(reference, t_seg, (k_seg + 1).astype(dtype) * tc_)
 
             # The segment's inputs are read by index, not scanned over: as scan inputs
             # they would be transposed to time-major under vmap, and XLA fuses the draw
             # into that transpose, which it emits element by element (unvectorised).
             def indexed_step(c, xs_j):
                 inner, heading = c
-                ref_k, j, k = xs_j
+                ref_k, node, j = xs_j
                 noise_k, dist_k = inputs.read(z_seg, d_seg, j)
                 inner, _ = sample_step(inner, (ref_k, noise_k, dist_k, heading))
-                t_next = (k + 1).astype(dtype) * tc_
-                heading = model_heading_step(reference, heading, ref_k.t, t_next, nominal.a)
-                return (inner, heading), None
+                return (inner, model_heading_step(heading, node, nominal.a)), None
 
             (inner, heading), _ = jax.lax.scan(
-                indexed_step, (inner, heading), (ref_seg, jnp.arange(seg), k_seg))
+                indexed_step, (inner, heading), (ref_seg, nodes, jnp.arange(seg)))
             return (inner, heading, stream_x, b + jnp.uint32(1)), None
 
         if checkpoint_every is not None:

@@ -18,10 +18,9 @@ heading, so nothing of length N is left: with a fixed segment length, forward-mo
 does not depend on the horizon at all, and with the default ~sqrt(N) segments it grows
 as one segment's inputs (tested). Speed: the same as the pre-drawn arrays for rollouts
 at batch 16 (SMC and FSMC, 40 s), which took reading each segment's draws by index in
-the layouts they are drawn in (:meth:`InputStream.draw_block`); the model heading's RK4
-step in the loop costs ~5 kernels per step, +10-30 % on SMC's forward-mode gradient,
-nothing measurable on FSMC's (docs/performance.md). The tuner streams by default
-(``--inputs stream``). Streams need Threefry keys under
+the layouts they are drawn in (:meth:`InputStream.draw_block`); SMC's forward-mode
+gradient is still 10-30 % slower streamed, FSMC's not measurably (docs/performance.md).
+The tuner streams by default (``--inputs stream``). Streams need Threefry keys under
 ``jax_threefry_partitionable`` (JAX's default); :meth:`~wmrjax.scenarios.Scenario.stream`
 returns ``None`` otherwise and callers fall back to the arrays.
 """
