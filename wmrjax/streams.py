@@ -14,12 +14,13 @@ segment's samples first, from the same random numbers:
   the float32 accuracy of the filter, ~1e-3 of one standard deviation).
 
 The rollout also samples the reference a segment at a time and carries the model
-heading, so nothing of length N is left: with a fixed segment length, forward-mode memory
-does not depend on the horizon at all, and with the default ~sqrt(N) segments it grows
-as one segment's inputs (tested). Speed: the same as the pre-drawn arrays for rollouts
-at batch 16 (SMC and FSMC, 40 s), which took reading each segment's draws by index in
-the layouts they are drawn in (:meth:`InputStream.draw_block`); SMC's forward-mode
-gradient is still 10-30 % slower streamed, FSMC's not measurably (docs/performance.md).
+heading, so nothing of length N is left: not checkpointed, the segments have a fixed
+length (:func:`wmrjax.rollout.stream_segment`) and forward-mode memory does not depend on
+the horizon at all; checkpointed (~sqrt(N) segments) it grows as one segment (tested).
+Speed: the same as the pre-drawn arrays for rollouts at batch 16 (SMC and FSMC, 40 s),
+which took reading each segment's draws by index in the layouts they are drawn in
+(:meth:`InputStream.draw_block`); SMC's forward-mode gradient is still 10-30 % slower
+streamed, FSMC's not measurably (docs/performance.md).
 The tuner streams by default (``--inputs stream``). Streams need Threefry keys under
 ``jax_threefry_partitionable`` (JAX's default); :meth:`~wmrjax.scenarios.Scenario.stream`
 returns ``None`` otherwise and callers fall back to the arrays.
