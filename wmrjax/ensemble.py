@@ -87,10 +87,10 @@ def run_one_terms(controller: Any, gains: Any, scenario: Any, key: Array,
     terms of the run, with no per-sample record (same keyword arguments).
 
     ``stream=True``: the noise and disturbance are made inside the loop, a segment at a
-    time (:meth:`~wmrjax.scenarios.Scenario.stream`), so nothing of size ``N`` exists per
-    run: memory flat in the horizon, but ~1.35x slower rollouts on CPU at batch 16
-    (measured; the per-segment draws land in a transposing fusion XLA-CPU does not
-    vectorise). With keys :mod:`wmrjax.threefry` cannot slice, the arrays are used.
+    time (:meth:`~wmrjax.scenarios.Scenario.stream`), and so is the reference: nothing of
+    size ``N`` exists, and forward-mode memory does not depend on the horizon (rollouts
+    as fast as with the arrays; see :mod:`wmrjax.streams`). With keys
+    :mod:`wmrjax.threefry` cannot slice, the arrays are used.
     """
     return _run(rollout_terms, controller, gains, scenario, key, nominal, reference,
                 t_final=t_final, dt=dt, control_period=control_period, offset0=offset0,

@@ -140,17 +140,18 @@ def model_heading(reference: Reference, t: Array, a: Array, theta0: Array | None
     return jnp.concatenate([theta0[None], rest])
 
 
-def heading_nodes(reference: Reference, t0: Array, t1: Array) -> tuple[Array, ...]:
+def heading_nodes(reference: Reference, t0: Array, t1: Array,
+                  qd0: Array | None = None) -> tuple[Array, ...]:
     """What :func:`model_heading_step` needs of the reference for steps ``t0 -> t1``
     (arrays of times, s): ``(h, qdot_d(t0), qdot_d(t0 + h/2), qdot_d(t1))``, shapes
-    ``t0.shape`` and ``t0.shape + (2,)``."""
+    ``t0.shape`` and ``t0.shape + (2,)``. ``qd0``: ``qdot_d(t0)`` if already sampled."""
     h = t1 - t0
 
     def qd(tt: Array) -> Array:
         flat = tt.reshape(-1)
         return jax.vmap(lambda x: reference.derivatives(x)[1])(flat).reshape(*tt.shape, 2)
 
-    return h, qd(t0), qd(t0 + h / 2), qd(t1)
+    return h, qd(t0) if qd0 is None else qd0, qd(t0 + h / 2), qd(t1)
 
 
 def model_heading_step(theta: Array, node: tuple, a: Array) -> Array:

@@ -352,7 +352,8 @@ def _rollout(controller: Controller, gains: Any, plant: RobotParams, reference: 
             t_seg = k_seg.astype(dtype) * tc_
             ref_seg = reference.sample(t_seg)
             # the reference at the heading's RK4 nodes, for the whole segment at once
-            nodes = heading_nodes(reference, t_seg, (k_seg + 1).astype(dtype) * tc_)
+            nodes = heading_nodes(reference, t_seg, (k_seg + 1).astype(dtype) * tc_,
+                                  qd0=ref_seg.qd)
 
             # The segment's inputs are read by index, not scanned over: as scan inputs
             # they would be transposed to time-major under vmap, and XLA fuses the draw

@@ -118,7 +118,8 @@ class FuzzySlidingModeController(Controller):
         else:
             # One call on the pair: the smooth engine evaluates its value point by point
             # (the same vectorisation as above) but takes the partial derivatives of both
-            # axes from one stacked evaluation, half the kernels per step of a gradient.
+            # axes from one evaluation (wmrjax.fuzzy.engine._partials_fn): half the
+            # kernels per step of a gradient.
             u_f = self.rules.smooth(x_s, x_ds, temperature=gains.temperature)
         w = -gains.kf * u_f
         torque = sliding_mode_torque(nominal, meas, ref, gains.kp, gains.ki, gains.kd, e, edot, w)

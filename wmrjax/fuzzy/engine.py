@@ -272,9 +272,9 @@ def _smooth_flat(engine: MamdaniEngine, quad_cells: int, tau: Array, *xs: Array)
     """Smooth output for flat inputs.
 
     Value: the unrolled code (a single fused loop, fastest) when the smooth closed form
-    applies, else the stacked code. Derivatives (forward or reverse mode): always through
-    the stacked code, whose reverse pass XLA compiles well (see :mod:`~wmrjax.fuzzy.stacked`);
-    it computes the same function (same formulas and pairing; tested to 1e-12).
+    applies, else the stacked code (the same function: same formulas and pairing; tested to
+    1e-12). Derivatives (forward or reverse mode): per-point partials times tangents, the
+    partials from :func:`_partials_fn` (complex step or the stacked code's forward mode).
     """
     if engine._smooth_has_closed_form():
         n = xs[0].shape[0]
@@ -282,8 +282,8 @@ def _smooth_flat(engine: MamdaniEngine, quad_cells: int, tau: Array, *xs: Array)
             # A few points, as a controller's one per axis: evaluated point by point so
             # that under vmap each evaluation works on a (batch,) vector, which XLA
             # vectorises; a (batch, n) array with a minor dimension of 2 it does not
-            # (~15x slower per evaluation inside a rollout). The derivatives of all the
-            # points still come from one stacked evaluation (_smooth_flat_jvp).
+            # (~15x slower per evaluation inside a rollout). The partials of all the
+            # points still come from one evaluation (_smooth_flat_jvp, _partials_fn).
             return jnp.stack([engine._smooth_unrolled([x[i] for x in xs], tau)
                               for i in range(n)])
         return engine._smooth_unrolled(list(xs), tau)
@@ -351,7 +351,8 @@ def _partials_fn(engine: MamdaniEngine, quad_cells: int, with_tau: bool) -> Any:
         if complex_step:
             cdt = jnp.result_type(xs[0].dtype, jnp.complex64)
             h = _COMPLEX_STEP
-            def step(tiled):
+
+            def step(tiled: tuple) -> Array:
                 shifted = [(x + (1j * h) * e).astype(cdt) for x, e in zip(tiled, eye)]
                 return jnp.imag(engine._smooth_unrolled(shifted, tau)) * (1.0 / h)
 
