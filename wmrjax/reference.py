@@ -376,4 +376,3 @@ def get_reference(name: str, params: Any = None) -> Reference:
     if name not in REFERENCES:
         raise ValueError(f"unknown reference {name!r}; allowed: {', '.join(REFERENCES)}")
     return REFERENCES[name](params)
-

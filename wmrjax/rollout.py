@@ -242,10 +242,7 @@ def _check(controller: Any, plant: Any, nominal: Any, reference: Any, t_final: f
 def sqrt_segment(n: int) -> int:
     """The divisor of ``n`` closest to ``sqrt(n)``: the checkpoint segment length that
     balances stored carries (``n / L``) against one segment's residuals (``L``)."""
-    root = math.isqrt(n)
-    divisors = [d for d in range(1, root + 1) if n % d == 0]
-    divisors += [n // d for d in divisors]
-    return min(divisors, key=lambda d: (abs(d - math.sqrt(n)), d))
+    return min(_divisors(n), key=lambda d: (abs(d - math.sqrt(n)), d))
 
 
 def stream_segment(n: int, target: int = 256) -> int:
@@ -253,10 +250,13 @@ def stream_segment(n: int, target: int = 256) -> int:
     streamed loop that is not checkpointed. Fixed rather than ~sqrt(n), so the loop's
     memory does not depend on the horizon at all; long enough that each segment's draws
     are vectorised and its few kernels amortised."""
-    root = math.isqrt(n)
-    divisors = [d for d in range(1, root + 1) if n % d == 0]
-    divisors += [n // d for d in divisors]
-    return min(divisors, key=lambda d: (abs(math.log(d / target)), d))
+    return min(_divisors(n), key=lambda d: (abs(math.log(d / target)), d))
+
+
+def _divisors(n: int) -> list[int]:
+    """Every divisor of ``n`` (the candidate segment lengths)."""
+    small = [d for d in range(1, math.isqrt(n) + 1) if n % d == 0]
+    return small + [n // d for d in small]
 
 
 @partial(jax.jit, static_argnums=(0, 8, 9, 10, 11))

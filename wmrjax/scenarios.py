@@ -71,7 +71,7 @@ the disturbance filter's input) come from :func:`wmrjax.threefry.normal`: the bi
 cache; inside a caller's ``jit`` / ``vmap`` it is simply traced in.
 
 ``stream`` gives the same realisation with its noise and disturbance as a
-:class:`~wmrjax.streams.InputStream` that the loop evaluates sample by sample (the noise
+:class:`~wmrjax.streams.InputStream` that the loop draws a segment at a time (the noise
 bit-identical, the disturbance equal to rounding): no ``(n_ctrl, ...)`` arrays at all,
 which :func:`wmrjax.ensemble.ensemble_terms` uses with ``stream=True``.
 
@@ -636,7 +636,7 @@ class Scenario:
         self, key: jax.Array, nominal: RobotParams, n_ctrl: int, control_period: float
     ) -> tuple[RobotParams, jax.Array, InputStream] | None:
         """The realisation of ``key`` with its noise and disturbance as an
-        :class:`~wmrjax.streams.InputStream` (made sample by sample inside the loop) instead
+        :class:`~wmrjax.streams.InputStream` (made inside the loop, a segment at a time) instead
         of arrays: ``(plant, state_offset, stream)``, the plant and offset bit-identical to
         :meth:`sample`'s. ``None`` when the key is not one :mod:`wmrjax.threefry` can draw
         elements from (then use :meth:`sample`)."""
