@@ -16,6 +16,9 @@ something, absolute numbers less. Sections:
 (e) ``compile``: compile time of the first rollout and the first gradient, and a check
     that new gains or seeds do not recompile.
 (f) ``cache``: the persistent compilation cache: a second process's first FSMC rollout.
+
+As a program it sets XLA-CPU's code generation flags first (:mod:`wmrjax.cpu_codegen`),
+as the other programs do; ``WMRJAX_CPU_FLAGS=off`` measures XLA's defaults instead.
 """
 
 from __future__ import annotations
@@ -289,7 +292,8 @@ def machine() -> dict[str, Any]:
     return {"python": platform.python_version(), "jax": jax.__version__,
             "backend": jax.default_backend(), "devices": [str(d) for d in jax.devices()],
             "cpu_count": os.cpu_count(), "platform": platform.platform(),
-            "processor": platform.processor(), "dtype": str(jnp.result_type(float))}
+            "processor": platform.processor(), "dtype": str(jnp.result_type(float)),
+            "xla_flags": os.environ.get("XLA_FLAGS", "")}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -306,7 +310,8 @@ def main(argv: list[str] | None = None) -> int:
         p.error(f"--only: unknown sections {bad}; allowed: {', '.join(SECTIONS)}")
     info = machine()
     print(f"machine: {info['platform']}, {info['cpu_count']} cores, jax {info['jax']} "
-          f"({info['backend']}), {info['dtype']}", flush=True)
+          f"({info['backend']}), {info['dtype']}, XLA_FLAGS={info['xla_flags'] or '(none)'}",
+          flush=True)
     results: dict[str, Any] = {"machine": info, "quick": args.quick}
     for name in only:
         print(f"[{name}]", flush=True)
@@ -319,7 +324,9 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
+    from wmrjax.cpu_codegen import use_cpu_codegen_flags
     from wmrjax.sharding import cpu_device_per_core
 
     cpu_device_per_core()  # one CPU device per core, as the other programs
+    use_cpu_codegen_flags()  # XLA-CPU code generation for the loop, before JAX starts
     sys.exit(main())

@@ -489,8 +489,10 @@ def cli(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
+    from wmrjax.cpu_codegen import use_cpu_codegen_flags
     from wmrjax.sharding import cpu_device_per_core
 
     cpu_device_per_core()  # as a program only: an importing process keeps its devices
+    use_cpu_codegen_flags()  # XLA-CPU code generation for the loop, before JAX starts
     sys.exit(cli())
 

@@ -1,0 +1,126 @@
+"""XLA-CPU code generation flags (wmrjax.cpu_codegen): what is added, when, and that the
+flags change how the loop is compiled, not what it computes."""
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from wmrjax import cpu_codegen
+
+
+@pytest.fixture
+def fresh(monkeypatch, tmp_path):
+    """A process state where the backends have not started, with a private cache."""
+    monkeypatch.setattr(cpu_codegen, "_backends_started", lambda: False)
+    monkeypatch.setenv("HOME", str(tmp_path))
+    monkeypatch.delenv("WMRJAX_CPU_FLAGS", raising=False)
+    monkeypatch.delenv("WMRJAX_CACHE_DIR", raising=False)
+    monkeypatch.setenv("XLA_FLAGS", "")
+    return tmp_path
+
+
+def test_recommended_flags_follow_the_cpu(monkeypatch):
+    monkeypatch.setattr(cpu_codegen, "_cpu_has_avx512", lambda: True)
+    assert cpu_codegen.recommended_flags() == [
+        "--xla_cpu_use_fusion_emitters=false", "--xla_cpu_prefer_vector_width=512"]
+    monkeypatch.setattr(cpu_codegen, "_cpu_has_avx512", lambda: False)
+    assert cpu_codegen.recommended_flags() == ["--xla_cpu_use_fusion_emitters=false"]
+
+
+def test_flags_are_added_once_and_the_answer_is_cached(fresh, monkeypatch):
+    calls = []
+    real = subprocess.run
+
+    def counting(*a, **k):
+        calls.append(k["env"]["XLA_FLAGS"])
+        return real(*a, **k)
+
+    monkeypatch.setattr(cpu_codegen.subprocess, "run", counting)
+    want = cpu_codegen.recommended_flags()
+    assert cpu_codegen.use_cpu_codegen_flags() == want
+    assert os.environ["XLA_FLAGS"].split() == want
+    assert calls == [" ".join(want)]  # this jaxlib was asked once
+    # Already set: nothing more to add, nothing asked.
+    assert cpu_codegen.use_cpu_codegen_flags() == []
+    assert os.environ["XLA_FLAGS"].split() == want
+    # A new process state with the answer on disk: added again without asking.
+    monkeypatch.setenv("XLA_FLAGS", "")
+    assert cpu_codegen.use_cpu_codegen_flags() == want
+    assert len(calls) == 1
+    cached = json.loads((fresh / ".cache" / "wmrjax" / "xla_cpu_flags.json").read_text())
+    assert list(cached.values()) == [True]
+
+
+def test_the_users_flags_win(fresh, monkeypatch):
+    monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_use_fusion_emitters=true --xla_dump_to=/x")
+    got = cpu_codegen.use_cpu_codegen_flags(["--xla_cpu_use_fusion_emitters=false"])
+    assert got == []
+    assert os.environ["XLA_FLAGS"] == "--xla_cpu_use_fusion_emitters=true --xla_dump_to=/x"
+
+
+@pytest.mark.parametrize("value", ["off", "0", "OFF"])
+def test_switched_off(fresh, monkeypatch, value):
+    monkeypatch.setenv("WMRJAX_CPU_FLAGS", value)
+    assert cpu_codegen.use_cpu_codegen_flags() == []
+    assert os.environ["XLA_FLAGS"] == ""
+
+
+def test_a_running_process_is_left_alone(monkeypatch):
+    # This test process has run JAX already: its backends read XLA_FLAGS long ago.
+    import jax.numpy as jnp
+
+    jnp.zeros(1).block_until_ready()
+    assert cpu_codegen._backends_started()
+    before = os.environ.get("XLA_FLAGS")
+    assert cpu_codegen.use_cpu_codegen_flags(["--xla_cpu_enable_fast_math=false"]) == []
+    assert os.environ.get("XLA_FLAGS") == before
+
+
+def test_an_unknown_flag_is_never_set(fresh):
+    # XLA aborts a process on an unknown flag; the child process takes that instead.
+    assert cpu_codegen.use_cpu_codegen_flags(["--xla_cpu_no_such_flag_wmrjax=1"]) == []
+    assert os.environ["XLA_FLAGS"] == ""
+    cached = json.loads((fresh / ".cache" / "wmrjax" / "xla_cpu_flags.json").read_text())
+    assert list(cached.values()) == [False]
+
+
+_ROLLOUT = """
+import sys, json
+from wmrjax.cpu_codegen import use_cpu_codegen_flags
+added = use_cpu_codegen_flags() if sys.argv[1] == "on" else []
+import jax
+jax.config.update("jax_enable_x64", True)
+import jax.numpy as jnp
+import wmrjax as W
+from wmrjax.controllers import get_controller
+c = get_controller("fsmc", engine="exact")
+p = W.RobotParams()
+ref = W.paper_reference(p)
+def one(dx):
+    s0 = jnp.array([0.1, 0.0, 0.0, 0.0, 0.0]).at[0].add(dx)
+    return W.rollout(c, c.default_gains(), p, ref, t_final=2.0, dt=1e-3, state0=s0).state
+x = jax.jit(jax.vmap(one))(jnp.linspace(-0.05, 0.05, 8))
+print(json.dumps({"added": added, "state": x[:, ::50].tolist()}))
+"""
+
+
+def test_the_flags_change_the_code_not_the_numbers(tmp_path):
+    env = dict(os.environ, HOME=str(tmp_path), XLA_FLAGS="", JAX_PLATFORMS="cpu")
+    env.pop("WMRJAX_CPU_FLAGS", None)
+    out = {}
+    for mode in ("on", "off"):
+        res = subprocess.run([sys.executable, "-c", _ROLLOUT, mode], env=env,
+                             capture_output=True, text=True, timeout=300)
+        assert res.returncode == 0, res.stderr[-2000:]
+        out[mode] = json.loads(res.stdout.strip().splitlines()[-1])
+    assert out["on"]["added"] == cpu_codegen.recommended_flags()
+    assert out["off"]["added"] == []
+    import numpy as np
+
+    on, off = np.asarray(out["on"]["state"]), np.asarray(out["off"]["state"])
+    assert on.shape == (8, 40, 5)
+    # Two compilations of the same float64 program: rounding apart, nothing more.
+    np.testing.assert_allclose(on, off, rtol=0, atol=1e-10)
