@@ -10,6 +10,9 @@ import pytest
 
 from wmrjax import cpu_codegen
 
+#: jaxlib versions on which the flags were measured (docs/performance.md).
+MEASURED_ON = ("0.10.2",)
+
 
 @pytest.fixture
 def fresh(monkeypatch, tmp_path):
@@ -39,16 +42,17 @@ def test_flags_are_added_once_and_the_answer_is_cached(fresh, monkeypatch):
         return real(*a, **k)
 
     monkeypatch.setattr(cpu_codegen.subprocess, "run", counting)
-    want = cpu_codegen.recommended_flags()
-    assert cpu_codegen.use_cpu_codegen_flags() == want
+    # Flags every XLA knows, so the mechanics do not depend on this jaxlib's version.
+    want = ["--xla_cpu_enable_fast_math=false", "--xla_cpu_fast_math_honor_nans=true"]
+    assert cpu_codegen.use_cpu_codegen_flags(want) == want
     assert os.environ["XLA_FLAGS"].split() == want
     assert calls == [" ".join(want)]  # this jaxlib was asked once
     # Already set: nothing more to add, nothing asked.
-    assert cpu_codegen.use_cpu_codegen_flags() == []
+    assert cpu_codegen.use_cpu_codegen_flags(want) == []
     assert os.environ["XLA_FLAGS"].split() == want
     # A new process state with the answer on disk: added again without asking.
     monkeypatch.setenv("XLA_FLAGS", "")
-    assert cpu_codegen.use_cpu_codegen_flags() == want
+    assert cpu_codegen.use_cpu_codegen_flags(want) == want
     assert len(calls) == 1
     cached = json.loads((fresh / ".cache" / "wmrjax" / "xla_cpu_flags.json").read_text())
     assert list(cached.values()) == [True]
@@ -116,7 +120,14 @@ def test_the_flags_change_the_code_not_the_numbers(tmp_path):
                              capture_output=True, text=True, timeout=300)
         assert res.returncode == 0, res.stderr[-2000:]
         out[mode] = json.loads(res.stdout.strip().splitlines()[-1])
-    assert out["on"]["added"] == cpu_codegen.recommended_flags()
+    # The child asked a grandchild whether this jaxlib knows the flags and kept the answer:
+    # set exactly when known (a future jaxlib may drop them; then nothing is set).
+    cached = json.loads((tmp_path / ".cache" / "wmrjax" / "xla_cpu_flags.json").read_text())
+    want = cpu_codegen.recommended_flags()
+    known = cached[f"{cpu_codegen._jaxlib_version()} {' '.join(want)}"]
+    assert out["on"]["added"] == (want if known else [])
+    if cpu_codegen._jaxlib_version() in MEASURED_ON:
+        assert known, "the jaxlib the flags were measured on must accept them"
     assert out["off"]["added"] == []
     import numpy as np
 
