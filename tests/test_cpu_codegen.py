@@ -135,3 +135,10 @@ def test_the_flags_change_the_code_not_the_numbers(tmp_path):
     assert on.shape == (8, 40, 5)
     # Two compilations of the same float64 program: rounding apart, nothing more.
     np.testing.assert_allclose(on, off, rtol=0, atol=1e-10)
+
+
+def test_no_answer_is_kept_with_caching_off(fresh, monkeypatch):
+    monkeypatch.setenv("WMRJAX_CACHE_DIR", "off")
+    want = ["--xla_cpu_enable_fast_math=false"]
+    assert cpu_codegen.use_cpu_codegen_flags(want) == want
+    assert not (fresh / ".cache").exists()

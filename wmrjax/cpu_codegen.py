@@ -73,8 +73,9 @@ def _backends_started() -> bool:
 
 
 def _cache_file() -> Path | None:
-    if os.environ.get("WMRJAX_CACHE_DIR", "x").strip().lower() in (*_OFF, ""):
-        return None  # caching off: ask every time
+    env = os.environ.get("WMRJAX_CACHE_DIR")
+    if env is not None and env.strip().lower() in (*_OFF, ""):
+        return None  # caching off (as for wmrjax.cache): ask every time
     return Path.home() / ".cache" / "wmrjax" / "xla_cpu_flags.json"
 
 
