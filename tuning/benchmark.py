@@ -324,9 +324,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    from wmrjax.cpu_codegen import use_cpu_codegen_flags
-    from wmrjax.sharding import cpu_device_per_core
+    from wmrjax.cli import program_start
 
-    cpu_device_per_core()  # one CPU device per core, as the other programs
-    use_cpu_codegen_flags()  # XLA-CPU code generation for the loop, before JAX starts
+    program_start()  # devices and XLA flags, before JAX starts
     sys.exit(main())

@@ -1004,9 +1004,7 @@ def cli(argv: list[str] | None = None, prog: str = PROG, entry: Any = None) -> i
 
 
 if __name__ == "__main__":
-    from wmrjax.cpu_codegen import use_cpu_codegen_flags
-    from wmrjax.sharding import cpu_device_per_core
+    from wmrjax.cli import program_start
 
-    cpu_device_per_core()  # as a program only: an importing process keeps its devices
-    use_cpu_codegen_flags()  # XLA-CPU code generation for the loop, before JAX starts
+    program_start()  # devices and XLA flags, before JAX starts
     sys.exit(cli())

@@ -7,7 +7,8 @@ import math
 import sys
 from typing import Any, NoReturn
 
-__all__ = ["CliError", "OneLineParser", "floats", "integer", "number", "run_cli"]
+__all__ = ["CliError", "OneLineParser", "floats", "integer", "number", "program_start",
+           "run_cli"]
 
 
 class CliError(Exception):
@@ -93,3 +94,16 @@ def run_cli(main: Any, argv: list[str] | None, prog: str) -> int:
     except KeyboardInterrupt:
         print(f"{prog}: interrupted", file=sys.stderr)
         return 130
+
+
+def program_start() -> None:
+    """What every command-line program does first, before JAX starts: one CPU device per
+    core (:func:`wmrjax.sharding.cpu_device_per_core`) and XLA-CPU's code generation flags
+    (:func:`wmrjax.cpu_codegen.use_cpu_codegen_flags`). Called from the programs'
+    ``__main__`` blocks only: a process that imports a program keeps its own devices and
+    flags."""
+    from wmrjax.cpu_codegen import use_cpu_codegen_flags
+    from wmrjax.sharding import cpu_device_per_core
+
+    cpu_device_per_core()
+    use_cpu_codegen_flags()

@@ -1,9 +1,10 @@
 """XLA-CPU code generation flags for the closed loop, set by the programs at start-up.
 
 ``use_cpu_codegen_flags()`` adds :func:`recommended_flags` to ``XLA_FLAGS`` before JAX
-starts its backends (the command-line programs and the test suite call it first, as they
-call :func:`wmrjax.sharding.cpu_device_per_core`; a notebook may too, before its first
-JAX computation). It changes how XLA compiles for the CPU, never what is computed:
+starts its backends (the command-line programs call it through
+:func:`wmrjax.cli.program_start`, the test suite from its conftest; a notebook may too,
+before its first JAX computation). It changes how XLA compiles for the CPU, not the
+arithmetic (results agree to rounding):
 
 * ``--xla_cpu_use_fusion_emitters=false``: XLA-CPU's elemental loop emitter instead of its
   newer fusion emitters. The loop body of a rollout is a handful of fusions with small
