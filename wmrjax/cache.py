@@ -13,13 +13,19 @@ from pathlib import Path
 
 import jax
 
-__all__ = ["enable_compilation_cache"]
+__all__ = ["caching_off", "enable_compilation_cache"]
+
+
+def caching_off() -> bool:
+    """Whether ``WMRJAX_CACHE_DIR`` turns caching off (``off``, ``0``, ``none`` or empty)."""
+    env = os.environ.get("WMRJAX_CACHE_DIR")
+    return env is not None and env.strip().lower() in ("off", "0", "none", "")
 
 
 def enable_compilation_cache(path: str | os.PathLike[str] | None = None) -> Path | None:
     """Turn the cache on (idempotent); returns its directory, or None if disabled."""
     env = os.environ.get("WMRJAX_CACHE_DIR")
-    if path is None and env is not None and env.strip().lower() in ("off", "0", "none", ""):
+    if path is None and caching_off():
         return None
     directory = Path(path or env or Path.home() / ".cache" / "wmrjax" / "jax")
     try:

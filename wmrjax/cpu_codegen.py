@@ -74,9 +74,10 @@ def _backends_started() -> bool:
 
 
 def _cache_file() -> Path | None:
-    env = os.environ.get("WMRJAX_CACHE_DIR")
-    if env is not None and env.strip().lower() in (*_OFF, ""):
-        return None  # caching off (as for wmrjax.cache): ask every time
+    from wmrjax.cache import caching_off
+
+    if caching_off():
+        return None  # ask every time
     return Path.home() / ".cache" / "wmrjax" / "xla_cpu_flags.json"
 
 
