@@ -56,7 +56,7 @@ def _row(name: str, value: float, unit: str, peer: str = "", peer_value: float |
     ratio = value / peer_value if peer_value else None
     r = {"name": name, "value": value, "unit": unit, "peer": peer, "peer_value": peer_value,
          "ratio": ratio, "note": note}
-    text = f"  {name:<44} {value:>11.4g} {unit:<12}"
+    text = f"  {name:<58} {value:>11.4g} {unit:<12}"
     if peer_value:
         text += f" vs {peer} {peer_value:.4g} -> x{ratio:.3g}"
     if note:
@@ -99,9 +99,13 @@ def bench_fuzzy(quick: bool) -> list[dict[str, Any]]:
 
 # (b) -----------------------------------------------------------------------------------
 def _rollout_fn(ctrl: str, batch: int | None, t_final: float, *, sharded: bool = False,
-                **options: Any) -> Any:
+                record: bool = True, **options: Any) -> Any:
     """``(controller, fn)`` with ``fn(gains)`` running ``batch`` rollouts (``None``: one)
-    under ``jit``; ``sharded``: the batch split over every device (``shard_map``)."""
+    under ``jit``; ``sharded``: the batch split over every device (``shard_map``).
+
+    ``record``: :func:`wmrjax.rollout` (the per-sample trajectory, reduced afterwards);
+    else :func:`wmrjax.rollout_terms` (the same closed loop, its cost terms accumulated in
+    the loop and nothing per sample kept, as the peers keep nothing either)."""
     controller = get_controller(ctrl, **options)
     params = W.RobotParams()
     ref = W.paper_reference(params)
@@ -109,6 +113,10 @@ def _rollout_fn(ctrl: str, batch: int | None, t_final: float, *, sharded: bool =
 
     def one(dx: Any, g: Any) -> Any:
         s0 = jnp.array([0.1, 0.0, 0.0, 0.0, 0.0]).at[0].add(dx)
+        if not record:
+            rt = W.rollout_terms(controller, g, params, ref, t_final=t_final, dt=1e-3,
+                                 state0=s0)
+            return rt.terms["track"], rt.terms["effort"]
         tr = W.rollout(controller, g, params, ref, t_final=t_final, dt=1e-3, state0=s0)
         # Reduce inside the jitted function, as Monte-Carlo does: we time the simulation.
         return jnp.mean(jnp.sum(tr.position_error**2, -1)), jnp.mean(tr.torque**2)
@@ -164,13 +172,18 @@ def bench_rollout(quick: bool) -> list[dict[str, Any]]:
     if n_dev > 1:
         # The same batch split over every device: on a CPU one device per core
         # (cpu_device_per_core), against two numba loops, i.e. one per core.
-        controller, fn = _rollout_fn("fsmc", 1024, t_final, sharded=True, engine="exact")
-        g = controller.default_gains()
-        jax.block_until_ready(fn(g))
-        t = _best(lambda: fn(g), 3)
-        rows.append(_row(f"rollout fsmc batch 1024 over {n_dev} devices", 1024 * n / t,
-                         "steps/s", f"{n_dev} x numba scalar loop",
-                         n_dev * nb_rate if nb_rate else None))
+        # Recorded (the trajectory kept, as in the rows above), then with the cost terms
+        # accumulated in the loop (rollout_terms: what Monte-Carlo and the tuner run, and
+        # like the peers, which keep nothing per sample).
+        for record, label in ((True, ""), (False, ", terms in the loop")):
+            controller, fn = _rollout_fn("fsmc", 1024, t_final, sharded=True, record=record,
+                                         engine="exact")
+            g = controller.default_gains()
+            jax.block_until_ready(fn(g))
+            t = _best(lambda fn=fn, g=g: fn(g), 3)
+            rows.append(_row(f"rollout fsmc batch 1024 over {n_dev} devices{label}",
+                             1024 * n / t, "steps/s", f"{n_dev} x numba scalar loop",
+                             n_dev * nb_rate if nb_rate else None))
     return rows
 
 
