@@ -31,6 +31,13 @@ N_RANDOM = 64 if QUICK else 4096       # random states for the kinematics checks
 print(f"QUICK={QUICK}")
 
 # %%
+# What the command-line programs do first, before JAX starts its backend: one CPU device
+# per core and XLA-CPU's code generation flags (wmrjax.cli.program_start; without it the
+# notebook runs, on XLA's defaults and one device: docs/performance.md).
+from wmrjax.cli import program_start
+
+program_start()
+
 import dataclasses
 
 import jax

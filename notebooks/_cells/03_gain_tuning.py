@@ -60,6 +60,13 @@ assert N_TEST % N_TRAIN == 0
 print(f"QUICK={QUICK}; outputs in {OUT}")
 
 # %%
+# What the command-line programs do first, before JAX starts its backend: one CPU device
+# per core and XLA-CPU's code generation flags (wmrjax.cli.program_start; without it the
+# notebook runs, on XLA's defaults and one device: docs/performance.md).
+from wmrjax.cli import program_start
+
+program_start()
+
 import csv
 import dataclasses
 import json
