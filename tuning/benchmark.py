@@ -9,6 +9,8 @@ something, absolute numbers less. Sections:
 (b) ``rollout``: rollout-steps/s (runs x control samples / wall time) of FL, SMC and FSMC,
     40 s at 1 kHz, single and batched; peers: a NumPy closed loop vectorised over the
     batch and a numba scalar SMC loop (if installed), both in :mod:`tuning.bench_peers`.
+    FSMC batch 1024 also over every device, recorded and with the cost terms accumulated
+    in the loop (``rollout_terms``: nothing kept per sample, as in the peers).
 (c) ``gradient``: time of one tuning gradient step over a batch divided by one forward
     evaluation of the same batch, reverse (checkpointed) and forward mode.
 (d) ``memory``: compiled peak temporary memory of the gradient against the horizon

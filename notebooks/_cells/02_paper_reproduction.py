@@ -42,8 +42,8 @@ print(f"QUICK={QUICK}: {N_MC} runs per controller; outputs in {OUT}")
 
 # %%
 # What the command-line programs do first, before JAX starts its backend: one CPU device
-# per core and XLA-CPU's code generation flags (wmrjax.cli.program_start; without it the
-# notebook runs, on XLA's defaults and one device: docs/performance.md).
+# per core and XLA-CPU's code generation flags (wmrjax.cli.program_start). Without it the
+# notebook gives the same results to rounding, more slowly (docs/performance.md).
 from wmrjax.cli import program_start
 
 program_start()
