@@ -13,8 +13,8 @@ same torque; :func:`variants` returns them, tests/test_rk4_layouts.py checks the
 * ``components``: five ``(batch,)`` arrays carried separately;
 * ``cos_sin_states``: ``(cos theta, sin theta)`` carried through the four stages as two
   more states (no trigonometry inside the stages), the heading recovered with ``atan2``;
-* ``no_trig`` (an ablation, *not* the same ODE): ``cos``/``sin`` replaced by their cubic
-  Taylor polynomials, to time the stages without trigonometry.
+* ``no_trig`` (an ablation, *not* the same ODE): ``cos``/``sin`` replaced by their Taylor
+  polynomials of degree 2 and 3, to time the stages without trigonometry.
 
 Prints microseconds per step (best of ``--repeat`` interleaved repeats, one device).
 """
