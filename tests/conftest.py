@@ -1,8 +1,8 @@
 """Test configuration: correctness is checked in float64, under the XLA-CPU code
-generation flags the programs use (wmrjax.cpu_codegen; ``WMRJAX_CPU_FLAGS=off`` for XLA's
+generation flags the programs use (wmrjax.runtime.cpu_codegen; ``WMRJAX_CPU_FLAGS=off`` for XLA's
 defaults)."""
 
-from wmrjax.cpu_codegen import use_cpu_codegen_flags
+from wmrjax.runtime.cpu_codegen import use_cpu_codegen_flags
 
 use_cpu_codegen_flags()  # before any JAX computation: XLA reads its flags once
 

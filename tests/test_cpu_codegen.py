@@ -1,4 +1,4 @@
-"""XLA-CPU code generation flags (wmrjax.cpu_codegen): what is added, when, and that the
+"""XLA-CPU code generation flags (wmrjax.runtime.cpu_codegen): what is added, when, and that the
 flags change how the loop is compiled, not what it computes."""
 
 import json
@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-from wmrjax import cpu_codegen
+from wmrjax.runtime import cpu_codegen
 
 #: jaxlib versions on which the flags were measured (docs/performance.md).
 MEASURED_ON = ("0.10.2",)
@@ -93,7 +93,7 @@ def test_an_unknown_flag_is_never_set(fresh):
 
 _ROLLOUT = """
 import sys, json
-from wmrjax.cpu_codegen import use_cpu_codegen_flags
+from wmrjax.runtime.cpu_codegen import use_cpu_codegen_flags
 added = use_cpu_codegen_flags() if sys.argv[1] == "on" else []
 import jax
 jax.config.update("jax_enable_x64", True)

@@ -8,8 +8,8 @@ from paper_equations import paper_M, paper_V, rhs
 from scipy.integrate import solve_ivp
 
 import wmrjax as W
-from wmrjax import dynamics as D
 from wmrjax.controllers import OpenLoopTorque, TorqueGains
+from wmrjax.plant import dynamics as D
 
 P0 = W.RobotParams()
 PF = W.RobotParams(c_w=0.0)  # frictionless

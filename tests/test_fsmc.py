@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import wmrjax as W
-from wmrjax import metrics
+from wmrjax.analysis import metrics
 from wmrjax.controllers import (
     FeedbackLinearization,
     FLGains,

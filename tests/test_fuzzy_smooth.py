@@ -197,8 +197,8 @@ def test_quadrature_fallback_converges():
 )
 def test_unrolled_and_stacked_forms_agree(kw):
     """The value comes from the unrolled code, derivatives from the stacked form."""
+    from wmrjax.fuzzy._stacked import stacked_output
     from wmrjax.fuzzy.ops import EXACT, SmoothOps
-    from wmrjax.fuzzy.stacked import stacked_output
 
     e = paper_engine(**kw)
     s, d = S[::4, ::4].ravel(), D[::4, ::4].ravel()
@@ -234,8 +234,8 @@ def test_stacked_form_with_three_inputs_and_missing_rules(and_op):
     and conjoins them left to right: with three inputs of different sizes, trapezoids and
     ``-1`` (no rule) entries it equals the exact engine (exact ops) and the unrolled
     smooth code (smooth ops)."""
+    from wmrjax.fuzzy._stacked import stacked_output
     from wmrjax.fuzzy.ops import EXACT, SmoothOps
-    from wmrjax.fuzzy.stacked import stacked_output
 
     x1 = FuzzyVariable("x1", -2.0, 2.0, (trapezoid("L", -3.0, -2.0, -1.0, 0.0),
                                          triangle("M", -1.0, 0.0, 1.0),
@@ -304,9 +304,9 @@ def test_complex_step_partials_equal_the_stacked_forward_mode(kw):
     """The input partials come from the complex step on the unrolled code; forward-mode
     autodiff of the stacked form (an independent formulation) gives the same numbers, on
     a grid with every breakpoint, outside the universe, and at several temperatures."""
+    from wmrjax.fuzzy._stacked import stacked_output
     from wmrjax.fuzzy.engine import _partials_fn
     from wmrjax.fuzzy.ops import SmoothOps
-    from wmrjax.fuzzy.stacked import stacked_output
 
     e = paper_engine(**kw)
     assert e._smooth_has_closed_form()

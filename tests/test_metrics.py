@@ -1,4 +1,4 @@
-"""Tests of wmrjax.metrics: closed forms on hand-built trajectories, an independent NumPy
+"""Tests of wmrjax.analysis.metrics: closed forms on hand-built trajectories, an independent NumPy
 computation on a real rollout, and jit / vmap / grad behaviour."""
 
 from __future__ import annotations
@@ -12,10 +12,10 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
 import wmrjax as W  # noqa: E402
-from wmrjax import metrics as M  # noqa: E402
+from wmrjax.analysis import metrics as M  # noqa: E402
 from wmrjax.controllers import FeedbackLinearization, FLGains  # noqa: E402
-from wmrjax.reference import RefSample  # noqa: E402
-from wmrjax.trajectory import Trajectory  # noqa: E402
+from wmrjax.plant.reference import RefSample  # noqa: E402
+from wmrjax.sim.trajectory import Trajectory  # noqa: E402
 
 DT = 1e-3
 N = 4000  # synthetic runs: 4 s at 1 kHz (one N for all: eager JAX caches per shape)

@@ -17,10 +17,10 @@ import pytest
 import wmrjax as W
 from tuning import montecarlo as mc
 from tuning.progress import Progress
+from wmrjax.analysis.metrics import METRIC_DOCS, summarise
 from wmrjax.controllers import FLGains, SMCGains
-from wmrjax.ensemble import run_one
-from wmrjax.metrics import METRIC_DOCS, summarise
-from wmrjax.scenarios import get_scenario
+from wmrjax.montecarlo.ensemble import run_one
+from wmrjax.uncertainty.scenarios import get_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 PARAMS = W.RobotParams()
@@ -175,7 +175,7 @@ def test_diverging_runs_are_counted_and_statistics_stay_finite():
 
 
 def test_gains_file_overrides_the_defaults(tmp_path):
-    from wmrjax.gains_io import load_gains, save_gains
+    from wmrjax.io.gains import load_gains, save_gains
 
     fl = W.get_controller("fl")
     path = save_gains(tmp_path / "g.json", {"fl": (fl, FLGains(kp=9.0, kd=6.0))})
@@ -261,7 +261,7 @@ def test_cli_smoke_run_writes_summary_csv_and_figures(tmp_path):
     assert entry["n_runs"] == 3 and entry["n_diverged"] == 0
     assert set(entry["stats"]["rms_pos"]) == set(mc.STAT_NAMES)
     tp = summary["throughput"]["fl"]
-    # As a program on a CPU it takes one device per core (wmrjax.sharding.cpu_device_per_core),
+    # As a program on a CPU it takes one device per core (wmrjax.runtime.sharding.cpu_device_per_core),
     # and the chunk of 2 is rounded up to a multiple of the device count.
     assert tp["devices"] == len(os.sched_getaffinity(0))
     assert tp["steps"] == 3 * 1000 and tp["steps_per_s"] > 0

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from wmrjax.controllers import FSMCGains, FuzzySlidingModeController, SlidingModeController
-from wmrjax.gain_space import gain_space_for
-from wmrjax.objective import CostWeights, reduce_batch, run_cost
+from wmrjax.tune.cost import CostWeights, reduce_batch, run_cost
+from wmrjax.tune.gain_space import gain_space_for
 
 
 def test_gain_space_round_trip_and_bounds():

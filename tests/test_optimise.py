@@ -70,7 +70,7 @@ KILL_ARGS = ["--ctrl", "fl", "--horizon", "4", "--batch", "8", "--iters", "40",
 def test_kill_and_resume_reaches_the_same_gains(tmp_path):
     """SIGKILL at random moments, several times, then --resume: the final gains and history
     equal those of an uninterrupted run with the same seed."""
-    from tuning.checkpoint import load_checkpoint
+    from wmrjax.tune.checkpoint import load_checkpoint
 
     env = {**os.environ, "WMRJAX_NO_PROGRESS": "1"}
     ref = tmp_path / "uninterrupted"
@@ -176,7 +176,7 @@ def test_diverging_runs_are_penalised_and_gains_stay_finite(tmp_path):
     (["--ctrl", "smc", "--switch", "bang"], "--switch='bang'"),
 ])
 def test_bad_options(argv, match):
-    from wmrjax.cli import CliError
+    from wmrjax.cli.parsing import CliError
 
     with pytest.raises((CliError, ValueError), match=match.replace("(", r"\(")):
         _config(*argv)
@@ -192,7 +192,7 @@ def test_bad_option_via_cli_is_one_line_exit_2(tmp_path):
 
 @pytest.mark.slow
 def test_sigint_stops_cleanly_after_saving(tmp_path):
-    from tuning.checkpoint import load_checkpoint
+    from wmrjax.tune.checkpoint import load_checkpoint
 
     env = {**os.environ, "WMRJAX_NO_PROGRESS": "1"}
     out = tmp_path / "int"

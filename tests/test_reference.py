@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import wmrjax as W
-from wmrjax.reference import Circle, FigureEight, PaperReference, Waypoints, model_heading
+from wmrjax.plant.reference import Circle, FigureEight, PaperReference, Waypoints, model_heading
 
 
 def test_paper_reference_is_the_model_md_circle():

@@ -11,8 +11,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import wmrjax as W
-from wmrjax import dynamics as D
-from wmrjax.cli import run_cli
+from wmrjax.cli.parsing import run_cli
+from wmrjax.plant import dynamics as D
 
 
 def _cli(module, argv):
@@ -101,10 +101,10 @@ def test_cli_bad_input_exits_2_with_one_line(module, argv, text, files, capsys):
 
 def _api_cases():
     from wmrjax.controllers import FLGains, FSMCGains, SMCGains, get_controller
-    from wmrjax.gains_io import load_gains
-    from wmrjax.objective import CostWeights
-    from wmrjax.reference import Waypoints
-    from wmrjax.scenarios import Scenario, get_scenario
+    from wmrjax.io.gains import load_gains
+    from wmrjax.plant.reference import Waypoints
+    from wmrjax.tune.cost import CostWeights
+    from wmrjax.uncertainty.scenarios import Scenario, get_scenario
 
     fl = get_controller("fl")
     p, r = W.RobotParams(), W.paper_reference()
@@ -151,7 +151,7 @@ finite = st.floats(-3.0, 3.0, allow_nan=False)
 def test_zero_torque_conserves_energy_from_random_states(x0):
     """For any state, with a step that resolves the motion (|omega| dt <= 2e-3 and
     |qdot| dt <= 2e-3 m), RK4 keeps the kinetic energy to 1e-9 relative over 200 steps."""
-    from wmrjax.rollout import rk4_step
+    from wmrjax.sim.rollout import rk4_step
 
     p = W.RobotParams(c_w=0.0)
     state = jnp.asarray(x0)

@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 
 import wmrjax as W
-from tuning import claims as cl
 from tuning import reproduce as rp
 from tuning.montecarlo import ensemble_metrics, stats_over_runs
-from wmrjax.metrics import METRIC_DOCS
-from wmrjax.scenarios import get_scenario
+from wmrjax.analysis import claims as cl
+from wmrjax.analysis.metrics import METRIC_DOCS
+from wmrjax.uncertainty.scenarios import get_scenario
 
 #: Runs per controller of the reduced 'paper' ensemble (the full run has 200).
 N_REDUCED = 12

@@ -9,7 +9,7 @@ import pytest
 
 import wmrjax as W
 from wmrjax.controllers import FeedbackLinearization, FLGains
-from wmrjax.rollout import _rollout
+from wmrjax.sim.rollout import _rollout
 
 P = W.RobotParams()
 REF = W.paper_reference(P)
@@ -145,7 +145,7 @@ def test_divergence_is_flagged_and_frozen():
 
 
 def test_stream_segment_is_the_divisor_nearest_256_on_a_log_scale():
-    from wmrjax.rollout import stream_segment
+    from wmrjax.sim.rollout import stream_segment
 
     assert [stream_segment(n) for n in (40000, 80000, 500, 7, 30, 1)] == [250, 250, 250, 7,
                                                                          30, 1]
@@ -153,7 +153,7 @@ def test_stream_segment_is_the_divisor_nearest_256_on_a_log_scale():
 
 
 def test_checkpointed_rollout_and_gradient_are_identical():
-    from wmrjax.rollout import sqrt_segment
+    from wmrjax.sim.rollout import sqrt_segment
 
     assert sqrt_segment(40000) == 200 and sqrt_segment(500) == 20
 

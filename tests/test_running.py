@@ -1,5 +1,5 @@
-"""The tuning cost's terms accumulated in the loop (wmrjax.running, rollout_terms) against
-the same terms computed from the recorded trajectory (wmrjax.objective.run_terms)."""
+"""The tuning cost's terms accumulated in the loop (wmrjax.sim.running, rollout_terms) against
+the same terms computed from the recorded trajectory (wmrjax.tune.cost.run_terms)."""
 
 from __future__ import annotations
 
@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 
 import wmrjax as W
-from wmrjax import running
 from wmrjax.controllers import get_controller
-from wmrjax.ensemble import ensemble_rollout, ensemble_terms
-from wmrjax.objective import TERMS, run_terms
-from wmrjax.rollout import DivergenceBound, rollout, rollout_terms
-from wmrjax.scenarios import get_scenario
+from wmrjax.montecarlo.ensemble import ensemble_rollout, ensemble_terms
+from wmrjax.sim import running
+from wmrjax.sim.rollout import DivergenceBound, rollout, rollout_terms
+from wmrjax.tune.cost import TERMS, run_terms
+from wmrjax.uncertainty.scenarios import get_scenario
 
 P = W.RobotParams()
 REF = W.paper_reference(P)
@@ -32,10 +32,10 @@ def _close(a, b, rtol=1e-12):
 def test_terms_equal_the_recorded_ones_on_the_paper_scenario(name):
     """Randomised plants, disturbances and noise; checkpointed too (same loop in segments).
     On the same input arrays the terms agree to 1e-12 (``ensemble_terms`` by default is
-    exactly that). With ``stream=True`` it makes the inputs in the loop (wmrjax.streams):
+    exactly that). With ``stream=True`` it makes the inputs in the loop (wmrjax.uncertainty.streams):
     the noise bit for bit, the disturbance to ~1e-12 (it is filtered in other blocks),
     which the sign law's switching amplifies to ~1e-11, hence 1e-9 there."""
-    from wmrjax.ensemble import _run
+    from wmrjax.montecarlo.ensemble import _run
 
     c = get_controller(name)
     g = c.default_gains()

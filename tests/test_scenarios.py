@@ -1,4 +1,4 @@
-"""Tests of wmrjax.scenarios: exact nominal, ensemble statistics, determinism, files."""
+"""Tests of wmrjax.uncertainty.scenarios: exact nominal, ensemble statistics, determinism, files."""
 
 from __future__ import annotations
 
@@ -17,17 +17,15 @@ import tomllib
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from wmrjax import threefry
-from wmrjax.params import RobotParams
-from wmrjax.scenarios import (
+from wmrjax.plant.params import RobotParams
+from wmrjax.uncertainty import _threefry as threefry
+from wmrjax.uncertainty._filter import band_limited_noise, butterworth2, filter_design
+from wmrjax.uncertainty.scenarios import (
     PAPER,
     SCENARIOS,
     ParamSpread,
     Realisation,
     Scenario,
-    _band_limited_noise,
-    _butterworth2,
-    _filter_design,
     _to_toml,
     get_scenario,
     load_scenario,
@@ -213,8 +211,8 @@ def test_disturbance_band_limited_spectrum(stats):
     above, below = psd[f > 2 * FC].sum(), psd[f <= 2 * FC].sum()
     assert above / below < 0.06  # theory, 2nd-order Butterworth: about 0.035
     # the estimate follows the designed |H|^2 (unit-variance output) up to 3 fc
-    b, a = _butterworth2(FC, TC)
-    gain = float(_filter_design(FC, TC)[-1])
+    b, a = butterworth2(FC, TC)
+    gain = float(filter_design(FC, TC)[-1])
     _, h = scipy.signal.freqz(b, a, worN=f, fs=1 / TC)
     theory = gain**2 * np.abs(h) ** 2
     for lo, hi in ((0.1, 0.7), (0.7, 1.5), (1.5, 2.5), (2.5, 3.5), (3.5, 6.0)):
@@ -252,11 +250,11 @@ def test_disturbance_bounded_by_documented_bound():
 
 @pytest.mark.parametrize(("fc", "period"), [(2.0, 0.01), (0.5, 0.001), (20.0, 0.01)])
 def test_filter_design_matches_scipy(fc, period):
-    b, a = _butterworth2(fc, period)
+    b, a = butterworth2(fc, period)
     b_ref, a_ref = scipy.signal.butter(2, fc, fs=1 / period)
     np.testing.assert_allclose(b, b_ref, rtol=1e-10, atol=1e-15)
     np.testing.assert_allclose(a, a_ref, rtol=1e-10, atol=1e-15)
-    A, B, d, L, gain = _filter_design(fc, period)
+    A, B, d, L, gain = filter_design(fc, period)
     num, den = scipy.signal.ss2tf(A, B[:, None], np.array([[1.0, 0.0]]), np.array([[d]]))
     np.testing.assert_allclose(num[0], b, atol=1e-12)
     np.testing.assert_allclose(den, a, atol=1e-12)
@@ -273,10 +271,10 @@ def test_band_limited_noise_equals_scipy_lfilter(n_ctrl, fc, period):
     input and the same stationary initial state: lengths that are, are not, and are less
     than one block."""
     key = jax.random.key(11)
-    got = np.asarray(_band_limited_noise(key, n_ctrl, period, fc, jnp.float64))
+    got = np.asarray(band_limited_noise(key, n_ctrl, period, fc, jnp.float64))
     z = np.asarray(threefry.normal(key, (n_ctrl + 2, 2), jnp.float64))
-    _, _, _, L, gain = _filter_design(fc, period)
-    b, a = _butterworth2(fc, period)
+    _, _, _, L, gain = filter_design(fc, period)
+    b, a = butterworth2(fc, period)
     x0 = z[:2].T @ L.T  # transposed direct form II: SciPy's zi is this state
     want = np.stack([gain * scipy.signal.lfilter(b, a, z[2:, w], zi=x0[w])[0]
                      for w in range(2)], axis=1)

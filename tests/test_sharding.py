@@ -20,8 +20,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from wmrjax import distributed
-from wmrjax import sharding as S
+from wmrjax.runtime import distributed
+from wmrjax.runtime import sharding as S
 
 ROOT = Path(__file__).resolve().parents[1]
 N_RUNS = 10  # not a multiple of 4: the last chunk is padded
@@ -56,7 +56,7 @@ def test_cpu_device_per_core_sets_the_count_unless_the_user_chose(tmp_path):
     code = """
     import json, os, sys
     import jax
-    from wmrjax.sharding import cpu_device_per_core
+    from wmrjax.runtime.sharding import cpu_device_per_core
     got = cpu_device_per_core(3)
     n = jax.device_count()
     again = cpu_device_per_core(2)  # JAX has started: the devices stay
@@ -143,7 +143,7 @@ def test_bad_devices_and_process_options_exit_2_with_one_line(module, argv, text
                                                               capsys, monkeypatch):
     import importlib
 
-    from wmrjax.cli import run_cli
+    from wmrjax.cli.parsing import run_cli
 
     for name in distributed.ENV.values():
         monkeypatch.delenv(name, raising=False)
@@ -168,7 +168,7 @@ import numpy as np
 import jax
 import wmrjax as W
 from tuning import montecarlo as mc
-from wmrjax.scenarios import get_scenario
+from wmrjax.uncertainty.scenarios import get_scenario
 
 ctrl = W.get_controller("fl")
 gains = ctrl.default_gains()

@@ -1,4 +1,4 @@
-"""Scenario inputs made inside the loop (wmrjax.streams) against the pre-drawn arrays of
+"""Scenario inputs made inside the loop (wmrjax.uncertainty.streams) against the pre-drawn arrays of
 Scenario.sample, and the memory they save."""
 
 from __future__ import annotations
@@ -10,10 +10,10 @@ import pytest
 
 import wmrjax as W
 from wmrjax.controllers import get_controller
-from wmrjax.ensemble import ensemble_rollout, ensemble_terms, run_one_terms
-from wmrjax.objective import TERMS, run_terms
-from wmrjax.rollout import rollout_terms
-from wmrjax.scenarios import SCENARIOS, Scenario, get_scenario
+from wmrjax.montecarlo.ensemble import ensemble_rollout, ensemble_terms, run_one_terms
+from wmrjax.sim.rollout import rollout_terms
+from wmrjax.tune.cost import TERMS, run_terms
+from wmrjax.uncertainty.scenarios import SCENARIOS, Scenario, get_scenario
 
 P = W.RobotParams()
 REF = W.paper_reference(P)
@@ -103,7 +103,7 @@ def test_forward_mode_memory_is_flat_in_the_horizon():
         ma = jax.jit(jax.jacfwd(cost)).lower(jnp.asarray(g0.kp)).compile()
         return ma.memory_analysis().temp_size_in_bytes
 
-    from wmrjax.rollout import stream_segment
+    from wmrjax.sim.rollout import stream_segment
 
     assert stream_segment(500) == stream_segment(4000) == 250  # the default segments
     for n_runs in (2, 4):

@@ -1,4 +1,4 @@
-"""wmrjax.threefry reproduces jax.random bit for bit (the oracle), and falls back to it."""
+"""wmrjax.uncertainty._threefry reproduces jax.random bit for bit (the oracle), and falls back to it."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from wmrjax import threefry as TF
+from wmrjax.uncertainty import _threefry as TF
 
 # (7001, 5) and (20003, 2): more than one block of normal(), the last one partial.
 SHAPES = [(), (1,), (7,), (1000, 5), (13, 2), (3, 4, 5), (0,), (0, 5), (7001, 5), (20003, 2)]

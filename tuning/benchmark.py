@@ -19,7 +19,7 @@ something, absolute numbers less. Sections:
     that new gains or seeds do not recompile.
 (f) ``cache``: the persistent compilation cache: a second process's first FSMC rollout.
 
-As a program it sets XLA-CPU's code generation flags first (:mod:`wmrjax.cpu_codegen`),
+As a program it sets XLA-CPU's code generation flags first (:mod:`wmrjax.runtime.cpu_codegen`),
 as the other programs do; ``WMRJAX_CPU_FLAGS=off`` measures XLA's defaults instead.
 """
 
@@ -105,7 +105,7 @@ def _rollout_fn(ctrl: str, batch: int | None, t_final: float, *, sharded: bool =
     """``(controller, fn)`` with ``fn(gains)`` running ``batch`` rollouts (``None``: one)
     under ``jit``; ``sharded``: the batch split over every device (``shard_map``).
 
-    ``record``: :func:`wmrjax.rollout` (the per-sample trajectory, reduced afterwards);
+    ``record``: :func:`wmrjax.sim.rollout` (the per-sample trajectory, reduced afterwards);
     else :func:`wmrjax.rollout_terms` (the same closed loop, its cost terms accumulated in
     the loop and nothing per sample kept, as the peers keep nothing either)."""
     controller = get_controller(ctrl, **options)
@@ -129,7 +129,7 @@ def _rollout_fn(ctrl: str, batch: int | None, t_final: float, *, sharded: bool =
         return controller, jax.jit(lambda g: jax.vmap(one, in_axes=(0, None))(offsets, g))
     from jax.sharding import PartitionSpec as P
 
-    from wmrjax.sharding import AXIS, ensemble_mesh, runs_sharded, shard_runs
+    from wmrjax.runtime.sharding import AXIS, ensemble_mesh, runs_sharded, shard_runs
 
     mesh = ensemble_mesh()
     placed = shard_runs(np.asarray(offsets), mesh)
@@ -241,7 +241,7 @@ def bench_memory(quick: bool) -> list[dict[str, Any]]:
 
 
 def bench_compile(quick: bool) -> list[dict[str, Any]]:
-    from wmrjax.rollout import _rollout
+    from wmrjax.sim.rollout import _rollout
 
     rows = []
     controller = get_controller("fsmc")
@@ -271,7 +271,7 @@ def bench_compile(quick: bool) -> list[dict[str, Any]]:
 CACHE_PROBE = """
 import time, jax
 t0 = time.perf_counter()
-from wmrjax.cache import enable_compilation_cache
+from wmrjax.runtime.cache import enable_compilation_cache
 enable_compilation_cache()
 import wmrjax as W
 from wmrjax.controllers import get_controller
@@ -332,14 +332,14 @@ def main(argv: list[str] | None = None) -> int:
         print(f"[{name}]", flush=True)
         results[name] = SECTIONS[name](args.quick)
     if args.json:
-        from wmrjax.io import atomic_write_json
+        from wmrjax.io.atomic import atomic_write_json
 
         atomic_write_json(args.json, results)
     return 0
 
 
 if __name__ == "__main__":
-    from wmrjax.cli import program_start
+    from wmrjax.cli.parsing import program_start
 
     program_start()  # devices and XLA flags, before JAX starts
     sys.exit(main())

@@ -12,13 +12,13 @@ What it does
 Run ``i`` (``i = 0 .. n-1``) of every controller uses the PRNG key
 ``keys[i]`` with ``keys = jax.random.split(jax.random.PRNGKey(seed), n)``: one realisation
 of the scenario per key (true plant, torque disturbance, measurement noise, initial
-offset, see :mod:`wmrjax.scenarios`), and **all controllers get the same keys** (common
+offset, see :mod:`wmrjax.uncertainty.scenarios`), and **all controllers get the same keys** (common
 random numbers: controller A's run 17 and controller B's run 17 face the same robot,
 disturbance and noise).
 
 The ensemble is evaluated ``chunk`` runs at a time by one jitted function of
 ``(gains, keys of one chunk)`` that ``vmap``s the closed loop over the keys and returns only
-the per-run metrics of :func:`wmrjax.metrics.summarise` (the trajectories never leave the
+the per-run metrics of :func:`wmrjax.analysis.metrics.summarise` (the trajectories never leave the
 compiled function), so memory is bounded by one chunk (about 6 MB per run for 40 s at
 1 kHz in float32; the compiled chunk's temporary memory is measured and reported). The
 last chunk is padded to the chunk size with copies of its last key (no recompilation) and
@@ -32,8 +32,8 @@ bit), not always to the bit.
 Devices and hosts (see ``docs/scaling.md``): the runs of each chunk are split over every
 device JAX sees (all GPUs / TPU cores, and every process's devices when started with
 ``--coordinator HOST:PORT --num-processes N --process-id I``, see
-:mod:`wmrjax.distributed`), or over the first ``--devices N``; run as a program on a CPU,
-it asks JAX for one device per core first (:func:`wmrjax.sharding.cpu_device_per_core`),
+:mod:`wmrjax.runtime.distributed`), or over the first ``--devices N``; run as a program on a CPU,
+it asks JAX for one device per core first (:func:`wmrjax.runtime.sharding.cpu_device_per_core`),
 since one CPU device keeps only one core busy. The chunk (default :data:`DEFAULT_CHUNK`
 runs per device) is rounded up to
 a multiple of the device count; device ``d`` simulates its ``chunk / devices`` keys with
@@ -80,7 +80,7 @@ from typing import Any
 
 import numpy as np
 
-from wmrjax.cli import OneLineParser, integer, number, run_cli
+from wmrjax.cli.parsing import OneLineParser, integer, number, run_cli
 
 __all__ = [
     "DEFAULT_CHUNK",
@@ -176,7 +176,7 @@ def describe(values: np.ndarray) -> dict[str, float | None]:
 def stats_over_runs(metrics: Mapping[str, np.ndarray]) -> dict[str, Any]:
     """Statistics of every metric over the non-diverged runs, and the divergence count.
 
-    ``metrics`` maps each :func:`wmrjax.metrics.summarise` key to a (n,) array. Diverged
+    ``metrics`` maps each :func:`wmrjax.analysis.metrics.summarise` key to a (n,) array. Diverged
     runs are counted (``n_diverged``, their indices in ``diverged_runs``, the earliest
     ``diverged_at``) and left out of every statistic: their metrics describe a frozen
     robot, not the controller.
@@ -235,7 +235,7 @@ def controller_options(controller: Any) -> dict[str, Any]:
 
 
 def gains_dict(gains: Any) -> dict[str, Any]:
-    from wmrjax.gains_io import gains_to_dict
+    from wmrjax.io.gains import gains_to_dict
 
     return gains_to_dict(gains)
 
@@ -247,8 +247,8 @@ def _chunk_metrics_impl(gains: Any, keys: Any, nominal: Any, reference: Any, *,
                         ) -> dict[str, Any]:
     import jax
 
-    from wmrjax.ensemble import ensemble_rollout
-    from wmrjax.metrics import summarise
+    from wmrjax.analysis.metrics import summarise
+    from wmrjax.montecarlo.ensemble import ensemble_rollout
 
     traj = ensemble_rollout(controller, gains, scenario, keys, nominal, reference,
                             t_final=t_final, dt=dt, control_period=control_period, bound=bound)
@@ -269,7 +269,7 @@ def _sharded_chunk_impl(gains: Any, keys: Any, nominal: Any, reference: Any, *, 
 
     from jax.sharding import PartitionSpec as P
 
-    from wmrjax.sharding import AXIS, runs_sharded
+    from wmrjax.runtime.sharding import AXIS, runs_sharded
 
     body = functools.partial(_chunk_metrics_impl, **static)
     return runs_sharded(body, mesh, (P(), P(AXIS), P(), P()), P(AXIS))(
@@ -281,28 +281,28 @@ def make_chunk_fn(controller: Any, scenario: Any, nominal: Any, reference: Any, 
                   settle_time: float = 5.0, bound: Any = None, mesh: Any = None) -> Any:
     """The jitted ``(gains, keys) -> {metric: (chunk,)}`` of one chunk of runs.
 
-    The closed loop is ``vmap``-ed over the keys (:func:`wmrjax.ensemble.ensemble_rollout`),
+    The closed loop is ``vmap``-ed over the keys (:func:`wmrjax.montecarlo.ensemble.ensemble_rollout`),
     then the metrics are computed run by run with ``lax.map`` so that they do not depend on
     the other runs (equal across chunk sizes to rounding). One module-level ``jax.jit`` with
     the structure as static arguments, so equal settings reuse the compiled code. The
     returned callable has ``.lower(gains, keys)`` and ``.compile(gains, keys)`` for
     ahead-of-time compilation.
 
-    With a ``mesh`` (:func:`wmrjax.sharding.ensemble_mesh`), the chunk (a multiple of
+    With a ``mesh`` (:func:`wmrjax.runtime.sharding.ensemble_mesh`), the chunk (a multiple of
     ``mesh.size``) is split over its devices with ``shard_map``: device ``d`` simulates
     keys ``d c/D .. (d+1) c/D - 1`` and keeps their metrics (output sharded the same way;
-    :func:`wmrjax.sharding.to_host` gathers them). Each run's metrics are the same bits as
+    :func:`wmrjax.runtime.sharding.to_host` gathers them). Each run's metrics are the same bits as
     on one device with ``c / D`` runs per call: each device runs the single-device program
     on its slice.
     """
     global _chunk_jit, _sharded_chunk_jit
     import jax
 
-    from wmrjax.rollout import DivergenceBound
+    from wmrjax.sim.rollout import DivergenceBound
 
     if mesh is not None:
         # The inputs arrive placed (keys split over the mesh, the rest replicated:
-        # wmrjax.sharding.shard_runs / replicate), and jit follows their sharding.
+        # wmrjax.runtime.sharding.shard_runs / replicate), and jit follows their sharding.
         if _sharded_chunk_jit is None:
             _sharded_chunk_jit = jax.jit(_sharded_chunk_impl,
                                          static_argnames=(*_STATIC, "mesh"))
@@ -401,7 +401,7 @@ def ensemble_metrics(controller: Any, gains: Any, scenario: Any, keys: Any, nomi
     (default :data:`DEFAULT_CHUNK` runs per device of the mesh).
 
     The runs of each chunk are split over ``mesh`` (default
-    :func:`wmrjax.sharding.ensemble_mesh` of ``devices``: every device of every process,
+    :func:`wmrjax.runtime.sharding.ensemble_mesh` of ``devices``: every device of every process,
     or the first ``devices``). The effective chunk is ``min(chunk, n)`` rounded up to a
     multiple of the device count; the last chunk is padded with its last key and the
     padding dropped before anything else sees the metrics. ``desc`` shows a
@@ -409,8 +409,7 @@ def ensemble_metrics(controller: Any, gains: Any, scenario: Any, keys: Any, nomi
     (NumPy), whatever the number of devices and processes.
     """
     from tuning.progress import Progress
-    from wmrjax.rollout import make_time_grid
-    from wmrjax.sharding import (
+    from wmrjax.runtime.sharding import (
         device_summary,
         ensemble_mesh,
         pad_rows,
@@ -420,6 +419,7 @@ def ensemble_metrics(controller: Any, gains: Any, scenario: Any, keys: Any, nomi
         shard_shapes,
         to_host,
     )
+    from wmrjax.sim.rollout import make_time_grid
 
     grid = make_time_grid(t_final, dt, control_period)
     keys = np.asarray(keys)
@@ -465,7 +465,7 @@ def ensemble_metrics(controller: Any, gains: Any, scenario: Any, keys: Any, nomi
     run_s = time.perf_counter() - t0
     if bar is not None:
         bar.close()
-    from wmrjax.metrics import METRIC_DOCS
+    from wmrjax.analysis.metrics import METRIC_DOCS
 
     # lax.map returns the dict with sorted keys; use the documented order (METRIC_DOCS).
     order = [k for k in METRIC_DOCS if k in parts[0]] + sorted(set(parts[0]) - set(METRIC_DOCS))
@@ -480,7 +480,7 @@ def ensemble_metrics(controller: Any, gains: Any, scenario: Any, keys: Any, nomi
 def _subset_impl(gains: Any, keys: Any, nominal: Any, reference: Any, *, controller: Any,
                  scenario: Any, t_final: float, dt: float, control_period: float | None,
                  bound: Any) -> Any:
-    from wmrjax.ensemble import ensemble_rollout
+    from wmrjax.montecarlo.ensemble import ensemble_rollout
 
     return ensemble_rollout(controller, gains, scenario, keys, nominal, reference,
                             t_final=t_final, dt=dt, control_period=control_period, bound=bound)
@@ -492,12 +492,12 @@ _subset_jit: Any = None
 def simulate_subset(controller: Any, gains: Any, scenario: Any, keys: Any, nominal: Any,
                     reference: Any, *, t_final: float, dt: float,
                     control_period: float | None = None, bound: Any = None) -> Any:
-    """Full trajectories (a batched :class:`~wmrjax.trajectory.Trajectory`, on the host)
+    """Full trajectories (a batched :class:`~wmrjax.sim.trajectory.Trajectory`, on the host)
     of the runs with these keys: the same runs as in the ensemble, for figures."""
     global _subset_jit
     import jax
 
-    from wmrjax.rollout import DivergenceBound
+    from wmrjax.sim.rollout import DivergenceBound
 
     if _subset_jit is None:
         _subset_jit = jax.jit(_subset_impl, static_argnames=(*_STATIC[:-2], "bound"))
@@ -514,7 +514,7 @@ def build_summary(config: Mapping[str, Any], results: Mapping[str, EnsembleResul
                   entries: Mapping[str, tuple[Any, Any, str]]) -> dict[str, Any]:
     """The deterministic part of ``summary.json`` (no timings): a pure function of the
     configuration and the per-run metrics."""
-    from wmrjax.metrics import METRIC_DOCS
+    from wmrjax.analysis.metrics import METRIC_DOCS
 
     ctrls = {}
     for name, res in results.items():
@@ -795,9 +795,9 @@ def build_parser() -> OneLineParser:
                    "--overwrite)")
     p.add_argument("--overwrite", action="store_true",
                    help="replace the files of a non-empty --out")
-    from wmrjax.distributed import add_arguments
+    from wmrjax.cli.flags import add_distributed_arguments
 
-    add_arguments(p)  # --devices, --coordinator, --num-processes, --process-id
+    add_distributed_arguments(p)  # --devices, --coordinator, --num-processes, --process-id
     return p
 
 
@@ -827,10 +827,10 @@ class Setup:
 def validate(args: argparse.Namespace) -> Setup:
     """Check every option (ValueError naming it); compiles nothing."""
     import wmrjax as W
-    from wmrjax.gains_io import load_gains
-    from wmrjax.reference import REFERENCES
-    from wmrjax.rollout import make_time_grid
-    from wmrjax.scenarios import resolve_scenario
+    from wmrjax.io.gains import load_gains
+    from wmrjax.plant.reference import REFERENCES
+    from wmrjax.sim.rollout import make_time_grid
+    from wmrjax.uncertainty.scenarios import resolve_scenario
 
     names = parse_controller_list(args.ctrl)
     try:
@@ -876,7 +876,7 @@ def validate(args: argparse.Namespace) -> Setup:
 def config_dict(s: Setup) -> dict[str, Any]:
     import jax.numpy as jnp
 
-    from wmrjax.rollout import DivergenceBound
+    from wmrjax.sim.rollout import DivergenceBound
 
     return {
         "scenario": s.scenario.to_dict(),
@@ -914,11 +914,13 @@ def run_setup(s: Setup, *, progress: bool = True) -> dict[str, EnsembleResult]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from wmrjax import distributed
+    from wmrjax.runtime import distributed
 
     args = build_parser().parse_args(argv)
     # Every option is checked before JAX starts (and before jax.distributed connects).
-    dist = distributed.resolve_args(args)
+    from wmrjax.cli.flags import distributed_options
+
+    dist = distributed_options(args)
     if args.x64:
         import jax
 
@@ -926,13 +928,13 @@ def main(argv: list[str] | None = None) -> int:
     s = validate(args)
     check_out(args.out, args.overwrite)
     distributed.initialize(dist)  # before any JAX computation
-    from wmrjax.sharding import ensemble_mesh
+    from wmrjax.runtime.sharding import ensemble_mesh
 
     s.mesh = ensemble_mesh(args.devices, option="--devices")
     writer = distributed.is_writer()  # only process 0 writes and prints
     out = prepare_out(args.out, args.overwrite) if writer else Path(args.out)
     t_start = time.perf_counter()
-    from wmrjax.sharding import device_summary
+    from wmrjax.runtime.sharding import device_summary
 
     dev = device_summary(s.mesh)
     split = (f", {dev['devices']} devices" if dev["devices"] > 1 else "") + (
@@ -955,7 +957,7 @@ def main(argv: list[str] | None = None) -> int:
         print()
         print(format_table(name, summary["controllers"][name], summary["throughput"][name],
                            label=label))
-    from wmrjax.io import atomic_write_json, atomic_write_text
+    from wmrjax.io.atomic import atomic_write_json, atomic_write_text
 
     atomic_write_text(out / "runs.csv", runs_csv(results))
     written = ["summary.json", "runs.csv"]
@@ -989,7 +991,7 @@ def check_out(path: str, overwrite: bool) -> None:
 
 def prepare_out(path: str, overwrite: bool) -> Path:
     """Check ``--out`` (see :func:`check_out`) and create it."""
-    from wmrjax.io import prepare_out_dir
+    from wmrjax.io.atomic import prepare_out_dir
 
     check_out(path, overwrite)
     return prepare_out_dir(path, overwrite=overwrite)
@@ -1004,7 +1006,7 @@ def cli(argv: list[str] | None = None, prog: str = PROG, entry: Any = None) -> i
 
 
 if __name__ == "__main__":
-    from wmrjax.cli import program_start
+    from wmrjax.cli.parsing import program_start
 
     program_start()  # devices and XLA flags, before JAX starts
     sys.exit(cli())

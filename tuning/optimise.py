@@ -4,7 +4,7 @@ Each iteration draws a fresh batch of scenario realisations (keys folded from th
 and the iteration number, so a run is reproducible and resumable), simulates the batch
 with ``vmap`` and steps the gains:
 
-* ``--method adam`` (default): gradients of the cost (see :mod:`wmrjax.objective`)
+* ``--method adam`` (default): gradients of the cost (see :mod:`wmrjax.tune.cost`)
   through the whole batch of rollouts, reverse mode with ``jax.checkpoint`` over scan
   segments (memory O(sqrt(horizon))) or forward mode (``jacfwd``: memory flat in the
   horizon, cost grows with the number of gains); optax Adam with global-norm clipping and
@@ -28,7 +28,7 @@ killed run from its checkpoint and reaches the same result as an uninterrupted r
 Devices and hosts (see ``docs/scaling.md``): every batch of runs (training, held-out, each
 CMA-ES / random-search candidate's) is split over every device JAX sees, or the first
 ``--devices N``; ``--coordinator HOST:PORT --num-processes N --process-id I`` (or the
-``WMRJAX_*`` variables of :mod:`wmrjax.distributed`) joins several processes / hosts, all
+``WMRJAX_*`` variables of :mod:`wmrjax.runtime.distributed`) joins several processes / hosts, all
 taking the same steps, and only process 0 writes and prints. Padded runs (when a batch is
 not a multiple of the device count) are in no cost, term, count or gradient; the gains
 agree with a one-device run to rounding.
@@ -47,7 +47,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from wmrjax.cli import CliError, OneLineParser, run_cli
+from wmrjax.cli.parsing import CliError, OneLineParser, run_cli
 
 PROG = "python -m tuning.optimise"
 
@@ -110,19 +110,19 @@ def build_parser() -> OneLineParser:
     p.add_argument("--overwrite", action="store_true", help="replace files in a non-empty --out")
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
     p.add_argument("--x64", action="store_true", help="float64 (default float32)")
-    from wmrjax.distributed import add_arguments
+    from wmrjax.cli.flags import add_distributed_arguments
 
-    add_arguments(p)  # --devices, --coordinator, --num-processes, --process-id
+    add_distributed_arguments(p)  # --devices, --coordinator, --num-processes, --process-id
     return p
 
 
 def make_config(args: Any) -> dict[str, Any]:
     """Validate every option (before any compilation) and return the run configuration."""
     from wmrjax.controllers import CONTROLLERS
-    from wmrjax.objective import CostWeights
-    from wmrjax.reference import REFERENCES
-    from wmrjax.rollout import make_time_grid
-    from wmrjax.scenarios import resolve_scenario
+    from wmrjax.plant.reference import REFERENCES
+    from wmrjax.sim.rollout import make_time_grid
+    from wmrjax.tune.cost import CostWeights
+    from wmrjax.uncertainty.scenarios import resolve_scenario
 
     if args.ctrl not in DEFAULTS:
         raise CliError(f"--ctrl={args.ctrl!r} is not allowed; allowed: "
@@ -202,7 +202,7 @@ class Tuner:
 
     The runs of every batch (training batch, held-out set, each candidate's batch of
     CMA-ES / random search) are split over ``mesh`` (default
-    :func:`wmrjax.sharding.ensemble_mesh` of ``devices``: every device of every process):
+    :func:`wmrjax.runtime.sharding.ensemble_mesh` of ``devices``: every device of every process):
     inside each jitted function the keys are padded with copies of the last key to a
     multiple of the device count, each device simulates its slice (``shard_map``), and
     the per-run outputs are cut back to the real runs before the batch cost, its
@@ -220,13 +220,9 @@ class Tuner:
 
         import wmrjax as W
         from wmrjax.controllers import get_controller
-        from wmrjax.ensemble import ensemble_terms
-        from wmrjax.gain_space import gain_space_for
-        from wmrjax.gains_io import load_gains
-        from wmrjax.objective import CostWeights, reduce_batch, run_cost
-        from wmrjax.rollout import sqrt_segment
-        from wmrjax.scenarios import Scenario
-        from wmrjax.sharding import (
+        from wmrjax.io.gains import load_gains
+        from wmrjax.montecarlo.ensemble import ensemble_terms
+        from wmrjax.runtime.sharding import (
             AXIS,
             ensemble_mesh,
             pad_rows,
@@ -234,6 +230,10 @@ class Tuner:
             replicate,
             runs_sharded,
         )
+        from wmrjax.sim.rollout import sqrt_segment
+        from wmrjax.tune.cost import CostWeights, reduce_batch, run_cost
+        from wmrjax.tune.gain_space import gain_space_for
+        from wmrjax.uncertainty.scenarios import Scenario
 
         self.config = c = config
         self.mesh = mesh = ensemble_mesh(devices, option="--devices") if mesh is None else mesh
@@ -284,8 +284,8 @@ class Tuner:
         stream = c.get("inputs", "arrays") == "stream"
 
         def terms_of(controller: Any, gains: Any, keys: Any, checkpoint: bool) -> Any:
-            # The terms accumulated in the loop (wmrjax.running): no per-sample record; with
-            # the inputs streamed (wmrjax.streams) nothing of length N at all, so forward
+            # The terms accumulated in the loop (wmrjax.sim.running): no per-sample record; with
+            # the inputs streamed (wmrjax.uncertainty.streams) nothing of length N at all, so forward
             # mode's memory is flat in the horizon and reverse mode's grows as sqrt(N).
             rt = ensemble_terms(controller, gains, self.scenario, keys, self.nominal,
                                 self.reference, checkpoint_every=seg if checkpoint else None,
@@ -570,9 +570,9 @@ def write_outputs(tuner: Tuner, state: dict[str, Any], out: Path, plots: bool,
                   write: bool = True) -> dict[str, Any]:
     """The held-out evaluation of the final gains (every process: it is a sharded
     computation) and, if ``write``, ``gains.json``, the CSVs and (``plots``) figures."""
-    from wmrjax.gains_io import gains_to_dict, save_gains
-    from wmrjax.io import atomic_write_text
-    from wmrjax.sharding import device_summary
+    from wmrjax.io.atomic import atomic_write_text
+    from wmrjax.io.gains import gains_to_dict, save_gains
+    from wmrjax.runtime.sharding import device_summary
 
     c = tuner.config
     z_final = state["z"]
@@ -613,7 +613,7 @@ def plot_outputs(tuner: Tuner, state: dict[str, Any], out: Path, gains: Any) -> 
     import matplotlib.pyplot as plt
     import numpy as np
 
-    from wmrjax.ensemble import run_one
+    from wmrjax.montecarlo.ensemble import run_one
 
     hist = state["history"]
     fig, ax = plt.subplots(1, 2, figsize=(10, 4))
@@ -663,26 +663,28 @@ class _Quiet:
 
 def _save(out: Path, state: dict[str, Any]) -> None:
     """Checkpoint, from process 0 only (every process holds the same state)."""
-    from tuning.checkpoint import save_checkpoint
-    from wmrjax.distributed import is_writer
+    from wmrjax.runtime.distributed import is_writer
+    from wmrjax.tune.checkpoint import save_checkpoint
 
     if is_writer():
         save_checkpoint(out / "checkpoint.pkl", state)
 
 
 def main(argv: list[str] | None = None) -> int:
-    from wmrjax import distributed
+    from wmrjax.runtime import distributed
 
     args = build_parser().parse_args(argv)
-    dist = distributed.resolve_args(args)
-    from wmrjax.io import prepare_out_dir
+    from wmrjax.cli.flags import distributed_options
+
+    dist = distributed_options(args)
+    from wmrjax.io.atomic import prepare_out_dir
 
     out = Path(args.out)
     # Everything is checked before JAX starts (and before jax.distributed connects).
     if args.resume:
         prepare_out_dir(out, overwrite=False, resume=True, marker="checkpoint.pkl",
                         create=False)
-        from tuning.checkpoint import load_checkpoint
+        from wmrjax.tune.checkpoint import load_checkpoint
 
         state = load_checkpoint(out / "checkpoint.pkl")
         config = state["config"]
@@ -696,10 +698,10 @@ def main(argv: list[str] | None = None) -> int:
     if config["x64"]:
         jax.config.update("jax_enable_x64", True)
     distributed.initialize(dist)  # before any JAX computation
-    from wmrjax.sharding import device_summary, ensemble_mesh
+    from wmrjax.runtime.sharding import device_summary, ensemble_mesh
 
     mesh = ensemble_mesh(args.devices, option="--devices")
-    from wmrjax.cache import enable_compilation_cache
+    from wmrjax.runtime.cache import enable_compilation_cache
 
     enable_compilation_cache()
     writer = distributed.is_writer()  # only process 0 writes and prints
@@ -757,7 +759,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    from wmrjax.cli import program_start
+    from wmrjax.cli.parsing import program_start
 
     program_start()  # devices and XLA flags, before JAX starts
     sys.exit(run_cli(main, None, PROG))

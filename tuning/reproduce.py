@@ -20,7 +20,7 @@ Figures (the paper's numbering)
   ψ_d - θ (the paper's ψ_d, which this model cannot reach: a perfect tracker settles at
   -0.080 rad, MODEL.md) and θ_model - θ (the heading consistent with the model).
 * Figs. 10-14, ``paper`` scenario (±20 % model errors, bounded torque disturbance,
-  Gaussian measurement noise; see :mod:`wmrjax.scenarios`): the same plots, (a) FL,
+  Gaussian measurement noise; see :mod:`wmrjax.uncertainty.scenarios`): the same plots, (a) FL,
   (b) SMC dotted and FSMC solid, for one representative run per controller: its median
   run by whole-run RMS position error among its non-diverged runs of the ensemble
   (``fig10_paths.png`` ... ``fig14_torque_right.png``). ``error_hist.png``: the ensemble's
@@ -28,7 +28,7 @@ Figures (the paper's numbering)
 
 Numbers: ``summary.json`` (both scenarios; statistics over the non-diverged runs),
 ``runs.csv`` (per run, the ``paper`` ensemble and the nominal runs) and the claims table
-``claims.json`` / ``claims.md`` (criteria in :mod:`tuning.claims`), printed at the end.
+``claims.json`` / ``claims.md`` (criteria in :mod:`wmrjax.analysis.claims`), printed at the end.
 ``--quick`` runs ``--n 24`` (unless ``--n`` is given) for a fast check.
 """
 
@@ -54,7 +54,7 @@ from tuning.montecarlo import (
     resolve_controllers,
     runs_csv,
 )
-from wmrjax.cli import OneLineParser, integer
+from wmrjax.cli.parsing import OneLineParser, integer
 
 __all__ = ["CONTROLLERS", "main", "representative_index", "run_reproduction"]
 
@@ -77,11 +77,11 @@ def representative_index(metrics: dict[str, np.ndarray], key: str = "rms_pos") -
 
 def single_run(controller: Any, gains: Any, scenario: Any, key: Any, nominal: Any,
                reference: Any, t_final: float, dt: float) -> Any:
-    """One run's full trajectory (host arrays): :func:`wmrjax.ensemble.run_one`, eager, so
+    """One run's full trajectory (host arrays): :func:`wmrjax.montecarlo.ensemble.run_one`, eager, so
     nominal and ``paper`` runs of a controller share one compiled rollout."""
     import jax
 
-    from wmrjax.ensemble import run_one
+    from wmrjax.montecarlo.ensemble import run_one
 
     traj = run_one(controller, gains, scenario, key, nominal, reference, t_final=t_final,
                    dt=dt)
@@ -90,7 +90,7 @@ def single_run(controller: Any, gains: Any, scenario: Any, key: Any, nominal: An
 
 def trajectory_metrics(traj: Any, settle_time: float) -> dict[str, np.ndarray]:
     """``summarise`` of one run as (1,) arrays (the layout of an ensemble's metrics)."""
-    from wmrjax.metrics import summarise
+    from wmrjax.analysis.metrics import summarise
 
     return {k: np.asarray(v)[None] for k, v in summarise(traj, settle_time).items()}
 
@@ -281,8 +281,8 @@ def run_reproduction(n: int, seed: int = 0, *, chunk: int | None = None,
     controller metrics of one nominal run), ``nominal_traj``, ``paper`` (per controller
     :class:`EnsembleResult`), ``claims``."""
     import wmrjax as W
-    from tuning.claims import evaluate_claims
-    from wmrjax.scenarios import get_scenario
+    from wmrjax.analysis.claims import evaluate_claims
+    from wmrjax.uncertainty.scenarios import get_scenario
 
     entries = resolve_controllers(CONTROLLERS)
     nominal = W.RobotParams()
@@ -319,7 +319,7 @@ def run_ablations(entries: dict[str, Any], keys: Any, *, chunk: int | None = Non
     """Medians of a few metrics per controller on each one-component ablation of
     ``paper`` (same keys): where the error and the torque activity come from."""
     import wmrjax as W
-    from wmrjax.scenarios import get_scenario
+    from wmrjax.uncertainty.scenarios import get_scenario
 
     nominal = W.RobotParams()
     reference = W.get_reference("paper", nominal)
@@ -392,8 +392,8 @@ def main(argv: list[str] | None = None) -> int:
         import jax
 
         jax.config.update("jax_enable_x64", True)
-    from tuning.claims import claims_markdown, claims_text, verdicts
-    from wmrjax.io import atomic_write_json, atomic_write_text, prepare_out_dir
+    from wmrjax.analysis.claims import claims_markdown, claims_text, verdicts
+    from wmrjax.io.atomic import atomic_write_json, atomic_write_text, prepare_out_dir
 
     out = prepare_out_dir(args.out, overwrite=args.overwrite)
     t_start = time.perf_counter()
@@ -489,7 +489,7 @@ def cli(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    from wmrjax.cli import program_start
+    from wmrjax.cli.parsing import program_start
 
     program_start()  # devices and XLA flags, before JAX starts
     sys.exit(cli())

@@ -8,7 +8,7 @@ evaluates every output element on its own, so the heading's ``cos``/``sin`` are 
 once per state component that needs them. Variants (all integrate the same ODE with the
 same torque; :func:`variants` returns them, tests/test_rk4_layouts.py checks they agree):
 
-* ``library``: :func:`wmrjax.rollout.rk4_step` on ``(batch, 5)``;
+* ``library``: :func:`wmrjax.sim.rollout.rk4_step` on ``(batch, 5)``;
 * ``rows``: the state as ``(5, batch)`` rows;
 * ``components``: five ``(batch,)`` arrays carried separately;
 * ``cos_sin_states``: ``(cos theta, sin theta)`` carried through the four stages as two
@@ -29,16 +29,16 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from wmrjax.dynamics import PlantTerms, plant_terms
-from wmrjax.params import RobotParams
-from wmrjax.rollout import rk4_step
+from wmrjax.plant.dynamics import PlantTerms, plant_terms
+from wmrjax.plant.params import RobotParams
+from wmrjax.sim.rollout import rk4_step
 
 Array = Any
 
 
 def _parts(k: PlantTerms, xd: Array, yd: Array, torque: Array, c: Array, s: Array) -> tuple:
     """``(Xdot, Ydot, thetadot, Xddot, Yddot)`` from the velocity, torque and ``(c, s)``:
-    :func:`wmrjax.dynamics.accelerations` written on components."""
+    :func:`wmrjax.plant.dynamics.accelerations` written on components."""
     v = -xd * s + yd * c
     omega = -(xd * c + yd * s) * k.inv_a
     common = k.spin * omega**2
@@ -148,7 +148,7 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    from wmrjax.cli import program_start
+    from wmrjax.cli.parsing import program_start
 
     program_start()
     main()

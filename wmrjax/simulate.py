@@ -18,7 +18,7 @@ import csv
 import sys
 from typing import Any
 
-from wmrjax.cli import OneLineParser, floats, run_cli
+from wmrjax.cli.parsing import OneLineParser, floats, run_cli
 
 GAIN_OPTIONS = {
     # option: (field, help)
@@ -96,7 +96,7 @@ def write_csv_atomic(path: str, header: list[str], rows: Any) -> None:
     """Write a CSV atomically (see :func:`wmrjax.io.atomic_write_text`)."""
     import io
 
-    from wmrjax.io import atomic_write_text
+    from wmrjax.io.atomic import atomic_write_text
 
     buf = io.StringIO()
     w = csv.writer(buf)
@@ -162,7 +162,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     import jax
 
-    from wmrjax.cache import enable_compilation_cache
+    from wmrjax.runtime.cache import enable_compilation_cache
 
     enable_compilation_cache()
     if args.x64:
@@ -171,7 +171,7 @@ def main(argv: list[str] | None = None) -> int:
     import numpy as np
 
     import wmrjax as W
-    from wmrjax.rollout import make_time_grid
+    from wmrjax.sim.rollout import make_time_grid
 
     make_time_grid(args.t_final, args.dt, args.control_period)  # fail before compiling
     controller, gains = make_controller_and_gains(args)

@@ -34,7 +34,7 @@ print(f"QUICK={QUICK}")
 # What the command-line programs do first, before JAX starts its backend: one CPU device
 # per core and XLA-CPU's code generation flags (wmrjax.cli.program_start). Without it the
 # notebook gives the same results to rounding, more slowly (docs/performance.md).
-from wmrjax.cli import program_start
+from wmrjax.cli.parsing import program_start
 
 program_start()
 
@@ -49,8 +49,8 @@ import numpy as np
 jax.config.update("jax_enable_x64", True)
 
 import wmrjax as W
-from wmrjax import dynamics as D
-from wmrjax import metrics
+from wmrjax.plant import dynamics as D
+from wmrjax.analysis import metrics
 from wmrjax.controllers import (
     Controller,
     FeedbackLinearization,
@@ -328,7 +328,7 @@ plt.show()
 # rad, not 0. (δ = 0 would be a rest point only for `a = −A`, a CoM *behind* the axle,
 # and an unstable one.)
 #
-# Below: the model heading by integrating the zero dynamics (`wmrjax.reference.model_heading`),
+# Below: the model heading by integrating the zero dynamics (`wmrjax.plant.reference.model_heading`),
 # in closed form (`PaperReference.model_heading_closed_form`), and the heading of a real
 # closed-loop run (feedback linearization on the nominal plant, whose position error is
 # below a micrometre) all settle at δ*.
@@ -364,7 +364,7 @@ plt.show()
 # %% [markdown]
 # So "orientation error" must say which heading it is measured against. wmrjax records
 # both: `traj.reference.heading` (the paper's ψ_d) and `traj.heading_model` (the heading
-# consistent with the model); `wmrjax.metrics.heading_error(traj, "paper" | "model")`.
+# consistent with the model); `wmrjax.analysis.metrics.heading_error(traj, "paper" | "model")`.
 # Against ψ_d, even a perfect tracker shows +0.08 rad forever.
 #
 # ## 5. Table I: the last row "PL" is PB

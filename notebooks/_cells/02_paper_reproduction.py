@@ -44,7 +44,7 @@ print(f"QUICK={QUICK}: {N_MC} runs per controller; outputs in {OUT}")
 # What the command-line programs do first, before JAX starts its backend: one CPU device
 # per core and XLA-CPU's code generation flags (wmrjax.cli.program_start). Without it the
 # notebook gives the same results to rounding, more slowly (docs/performance.md).
-from wmrjax.cli import program_start
+from wmrjax.cli.parsing import program_start
 
 program_start()
 
@@ -62,8 +62,8 @@ from IPython.display import Markdown, display
 jax.config.update("jax_enable_x64", True)
 
 import wmrjax as W
-from tuning.claims import claims_markdown, evaluate_claims
-from wmrjax import metrics
+from wmrjax.analysis.claims import claims_markdown, evaluate_claims
+from wmrjax.analysis import metrics
 from wmrjax.controllers import (
     FeedbackLinearization,
     FLGains,
@@ -72,8 +72,8 @@ from wmrjax.controllers import (
     SlidingModeController,
     SMCGains,
 )
-from wmrjax.ensemble import ensemble_rollout
-from wmrjax.scenarios import get_scenario
+from wmrjax.montecarlo.ensemble import ensemble_rollout
+from wmrjax.uncertainty.scenarios import get_scenario
 
 plt.rcParams.update({"figure.dpi": 80, "axes.grid": True, "grid.alpha": 0.3})
 P = W.RobotParams()
@@ -336,7 +336,7 @@ plt.show()
 #
 # ## 3. The claims, checked
 #
-# `tuning.claims.evaluate_claims` applies the fixed criteria to the per-run metrics
+# `wmrjax.analysis.claims.evaluate_claims` applies the fixed criteria to the per-run metrics
 # above (the nominal runs and the `paper` ensemble); its notes say why a claim fails.
 
 # %%

@@ -8,7 +8,7 @@
 # This notebook tunes the sliding-mode controller's surface gain `K_p` and reaching gain
 # `ρ` on the `paper` scenario:
 #
-# 1. the cost of `wmrjax.objective` (tracking, heading, chattering, effort, each
+# 1. the cost of `wmrjax.tune.cost` (tracking, heading, chattering, effort, each
 #    normalised by its value at the default gains) on a vmapped grid over `(K_p, ρ)`;
 # 2. gradient descent (optax Adam) on the same cost, from the default gains;
 # 3. the trade-off between tracking error and chattering: a Pareto front over several
@@ -63,7 +63,7 @@ print(f"QUICK={QUICK}; outputs in {OUT}")
 # What the command-line programs do first, before JAX starts its backend: one CPU device
 # per core and XLA-CPU's code generation flags (wmrjax.cli.program_start). Without it the
 # notebook gives the same results to rounding, more slowly (docs/performance.md).
-from wmrjax.cli import program_start
+from wmrjax.cli.parsing import program_start
 
 program_start()
 
@@ -82,11 +82,11 @@ import optax
 from IPython.display import Image, Markdown, display
 
 import wmrjax as W
-from wmrjax import objective
+from wmrjax.tune import cost as objective
 from wmrjax.controllers import FuzzySlidingModeController, SlidingModeController
-from wmrjax.ensemble import ensemble_rollout
-from wmrjax.gain_space import gain_space_for
-from wmrjax.scenarios import get_scenario
+from wmrjax.montecarlo.ensemble import ensemble_rollout
+from wmrjax.tune.gain_space import gain_space_for
+from wmrjax.uncertainty.scenarios import get_scenario
 
 plt.rcParams.update({"figure.dpi": 80, "axes.grid": True, "grid.alpha": 0.3})
 P = W.RobotParams()
@@ -128,7 +128,7 @@ def batch_terms(gains, keys, t_final=T_TUNE, controller=CTRL):
 
 
 def cost_from(terms, diverged, w, norms):
-    """The cost of wmrjax.objective with traced weights w = (track, heading, chatter, effort)."""
+    """The cost of wmrjax.tune.cost with traced weights w = (track, heading, chatter, effort)."""
     c = sum(w[i] * terms[k] / norms[k] for i, k in enumerate(TERMS))
     return jnp.where(diverged, WEIGHTS.penalty, c)
 
@@ -190,7 +190,7 @@ plt.show()
 # ## 2. Gradient descent
 #
 # The gains are written through the bounded log parametrisation of
-# `wmrjax.gain_space` (`g = exp(log lo + (log hi − log lo) σ(z))`, bounds `[d/20, 20 d]`):
+# `wmrjax.tune.gain_space` (`g = exp(log lo + (log hi − log lo) σ(z))`, bounds `[d/20, 20 d]`):
 # every step of `z` is a relative change of the gain, and no step leaves the bounds.
 # `jax.value_and_grad` differentiates the batch cost through all `N_TRAIN` rollouts;
 # optax's Adam takes the steps.

@@ -46,7 +46,7 @@ print(f"QUICK={QUICK}: {N_RUNS} runs of {T_FINAL:g} s per controller; outputs in
 # What the command-line programs do first, before JAX starts its backend: one CPU device
 # per core and XLA-CPU's code generation flags (wmrjax.cli.program_start). Without it the
 # notebook gives the same results to rounding, more slowly (docs/performance.md).
-from wmrjax.cli import program_start
+from wmrjax.cli.parsing import program_start
 
 program_start()
 
@@ -63,7 +63,7 @@ import numpy as np
 from IPython.display import Markdown, display
 
 import wmrjax as W
-from wmrjax import dynamics as D
+from wmrjax.plant import dynamics as D
 from wmrjax import metrics, objective
 from wmrjax.controllers import (
     FeedbackLinearization,
@@ -73,8 +73,8 @@ from wmrjax.controllers import (
     SlidingModeController,
     SMCGains,
 )
-from wmrjax.ensemble import ensemble_rollout
-from wmrjax.scenarios import get_scenario
+from wmrjax.montecarlo.ensemble import ensemble_rollout
+from wmrjax.uncertainty.scenarios import get_scenario
 
 plt.rcParams.update({"figure.dpi": 80, "axes.grid": True, "grid.alpha": 0.3})
 P = W.RobotParams()
@@ -103,7 +103,7 @@ def table(rows, fmt="{:.3g}"):
 # ## 1. Ensembles of the default gains
 #
 # One compiled function per controller maps a chunk of keys to the per-run metrics of
-# `wmrjax.metrics.summarise` (and the cost terms of `wmrjax.objective`); the
+# `wmrjax.analysis.metrics.summarise` (and the cost terms of `wmrjax.tune.cost`); the
 # trajectories never leave it. The gains are an argument, so §4 evaluates other gains
 # with the same compiled code.
 

@@ -15,7 +15,7 @@ tunable numbers live in a separate *gains* pytree (every gain a leaf, so ``grad`
 
 Arguments: ``nominal`` is the controller's model of the robot (:class:`RobotParams`),
 ``meas`` the measured state ``(X, Y, theta, Xdot, Ydot)`` (shape (5,)), ``ref`` a
-:class:`~wmrjax.reference.RefSample` at the sample time, ``dt`` the control period in s
+:class:`~wmrjax.plant.reference.RefSample` at the sample time, ``dt`` the control period in s
 (a Python float). Errors are ``e = q_d - q`` and ``edot = qdot_d - qdot`` (m, m/s).
 """
 
@@ -26,7 +26,7 @@ from typing import Any, ClassVar
 import jax.numpy as jnp
 import numpy as np
 
-from wmrjax.dynamics import friction_torque, mass_matrix_times, velocity_terms
+from wmrjax.plant.dynamics import friction_torque, mass_matrix_times, velocity_terms
 from wmrjax.pytree import is_concrete
 
 __all__ = ["Controller", "check_gains", "computed_torque", "tracking_errors"]

@@ -14,7 +14,7 @@ The paper's controller (:mod:`wmrjax.fuzzy.paper`)
     ``paper_engine(and_op="min", implication="min", aggregation="max",
     defuzzification="centroid")``, ``PAPER_RULES``, ``PAPER_RULE_LABELS``, ``LABELS``,
     ``U_MAX`` (= 8/9).
-Smooth variant (:mod:`wmrjax.fuzzy.smooth`)
+Smooth variant (:mod:`wmrjax.fuzzy._quadrature`)
     ``DEFAULT_TEMPERATURE``, ``DOCUMENTED_DEVIATION``.
 
 Module map: ``sets`` (static set geometry), ``ops`` (exact / smooth min-max algebra),
@@ -24,6 +24,7 @@ method), ``smooth`` (the smooth variant's documentation and quadrature fallback)
 ``engine``, ``paper``.
 """
 
+from wmrjax.fuzzy._quadrature import DEFAULT_TEMPERATURE, DOCUMENTED_DEVIATION
 from wmrjax.fuzzy.engine import (
     AGGREGATIONS,
     AND_OPS,
@@ -40,7 +41,6 @@ from wmrjax.fuzzy.paper import (
     paper_variable,
 )
 from wmrjax.fuzzy.sets import FuzzySet, FuzzyVariable, trapezoid, triangle, uniform_triangles
-from wmrjax.fuzzy.smooth import DEFAULT_TEMPERATURE, DOCUMENTED_DEVIATION
 
 __all__ = [
     "AGGREGATIONS",

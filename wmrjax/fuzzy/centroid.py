@@ -55,7 +55,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from wmrjax.fuzzy.membership import output_memberships
-from wmrjax.fuzzy.sets import FuzzyVariable, Polyline, _poly_eval, polyline_min, set_polyline
+from wmrjax.fuzzy.sets import FuzzyVariable, Polyline, poly_eval, polyline_min, set_polyline
 
 __all__ = [
     "StructuredPlan",
@@ -147,8 +147,8 @@ def structured_plan(
         for x0, x1 in itertools.pairwise(xs):
             if not x1 > x0:
                 continue
-            f0, f1 = _poly_eval(p, x0, +1), _poly_eval(p, x1, -1)
-            g0, g1 = _poly_eval(q, x0, +1), _poly_eval(q, x1, -1)
+            f0, f1 = poly_eval(p, x0, +1), poly_eval(p, x1, -1)
+            g0, g1 = poly_eval(q, x0, +1), poly_eval(q, x1, -1)
             if (f0 == 0.0 and f1 == 0.0) or (g0 == 0.0 and g1 == 0.0):
                 continue
             cells.append((float(x0), float(x1), float(f0), float(f1), float(g0), float(g1)))
@@ -307,7 +307,7 @@ def structured_centroid(
 _GAUSS = 0.5 / np.sqrt(3.0)  # nodes at mid +- L / (2 sqrt 3): exact for cubics
 
 
-def _aggregate_at(
+def aggregate_at(
     output: FuzzyVariable, set_idx: tuple[int, ...], h: Array, u: Array,
     implication: str, aggregation: str,
 ) -> Array:
@@ -395,7 +395,7 @@ def general_defuzz(
     mid = 0.5 * (x0 + x1)
     um, up = mid - _GAUSS * L, mid + _GAUSS * L
     nodes = jnp.concatenate([um, up], axis=-1)
-    F = _aggregate_at(output, set_idx, h, nodes, implication, aggregation)
+    F = aggregate_at(output, set_idx, h, nodes, implication, aggregation)
     nseg = L.shape[-1]
     Fm, Fp = F[..., :nseg], F[..., nseg:]
     seg_area = 0.5 * L * (Fm + Fp)
@@ -424,8 +424,8 @@ def general_defuzz(
         z = x_k + jnp.clip(t, 0.0, L_k)
         return jnp.where(total > 0, z, midpoint)
     if method == "mom":
-        Fx = _aggregate_at(output, set_idx, h, x, implication, aggregation)
-        Fmid = _aggregate_at(output, set_idx, h, mid, implication, aggregation)
+        Fx = aggregate_at(output, set_idx, h, x, implication, aggregation)
+        Fmid = aggregate_at(output, set_idx, h, mid, implication, aggregation)
         M = jnp.max(Fx, axis=-1, keepdims=True)
         tol = M * (1e3 * jnp.finfo(h.dtype).eps)
         flat = (Fmid >= M - tol) & (L > 0)

@@ -33,10 +33,10 @@ in float32 and float64. The engine is a frozen dataclass of tuples: hashable, so
 be a static argument of ``jax.jit`` or a static field of a controller.
 
 ``engine.smooth(x_1, ..., x_m, temperature=DEFAULT_TEMPERATURE)`` is the differentiable
-(C^1) surrogate of :mod:`wmrjax.fuzzy.smooth`; ``temperature`` may be traced. Its value
+(C^1) surrogate of :mod:`wmrjax.fuzzy._quadrature`; ``temperature`` may be traced. Its value
 comes from the same unrolled code as the exact engine; its derivatives (a
 ``jax.custom_jvp``) from the complex step on that code or the stacked form of
-:mod:`wmrjax.fuzzy.stacked` (see :func:`_partials_fn`), because XLA compiles autodiff of
+:mod:`wmrjax.fuzzy._stacked` (see :func:`_partials_fn`), because XLA compiles autodiff of
 the unrolled graph very badly.
 
 ``engine.evaluate(..., path="auto" | "structured" | "general")`` forces a centroid
@@ -55,13 +55,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from wmrjax.fuzzy._quadrature import DEFAULT_TEMPERATURE
+from wmrjax.fuzzy._stacked import slots, stacked_output
 from wmrjax.fuzzy.centroid import general_defuzz, safe_ratio, structured_centroid, structured_plan
 from wmrjax.fuzzy.membership import input_memberships
 from wmrjax.fuzzy.ops import EXACT, SmoothOps
 from wmrjax.fuzzy.rules import aggregate_levels, normalize_rules, rule_groups, rule_strengths
 from wmrjax.fuzzy.sets import FuzzyVariable
-from wmrjax.fuzzy.smooth import DEFAULT_TEMPERATURE
-from wmrjax.fuzzy.stacked import _slots, stacked_output
 
 __all__ = ["AGGREGATIONS", "AND_OPS", "DEFUZZIFICATIONS", "IMPLICATIONS", "MamdaniEngine"]
 
@@ -204,7 +204,7 @@ class MamdaniEngine:
 
     def aggregated_membership(self, u: Any, *xs: Any) -> Array:
         """Exact aggregate ``F(u)`` at output points ``u`` (broadcast with the inputs)."""
-        from wmrjax.fuzzy.centroid import _aggregate_at
+        from wmrjax.fuzzy.centroid import aggregate_at
 
         x = self._prepare(xs)
         strengths, levels = self._fire(x, EXACT)
@@ -215,18 +215,18 @@ class MamdaniEngine:
             return jnp.zeros(shape, x[0].dtype)
         h = jnp.broadcast_to(h, (*shape, h.shape[-1]))
         u = jnp.broadcast_to(u, shape)[..., None]
-        return _aggregate_at(
+        return aggregate_at(
             self.output, set_idx, h, u, self.implication, self.aggregation
         )[..., 0]
 
     def smooth(
         self, *xs: Any, temperature: Any = DEFAULT_TEMPERATURE, quad_cells: int = 64
     ) -> Array:
-        """Smooth surrogate of the output (see :mod:`wmrjax.fuzzy.smooth`).
+        """Smooth surrogate of the output (see :mod:`wmrjax.fuzzy._quadrature`).
 
         ``temperature``: ``tau > 0`` (may be a traced scalar; clamped below at a tiny
         positive value). ``quad_cells``: only for structures without a smooth closed form
-        (see :func:`wmrjax.fuzzy.smooth.quadrature_stacked`).
+        (see :func:`wmrjax.fuzzy._quadrature.quadrature_stacked`).
         """
         if self.defuzzification not in ("centroid", "weighted_average"):
             raise ValueError(
@@ -243,7 +243,7 @@ class MamdaniEngine:
         """Smooth value by the unrolled code (one fused loop); same math as stacked.
         Complex ``xs`` give the complex step (see :func:`_partials_fn`)."""
         ops = SmoothOps(tau, jnp.finfo(xs[0].dtype).dtype)  # the real dtype
-        width = _slots(self.rules, tuple(len(v.sets) for v in self.inputs),
+        width = slots(self.rules, tuple(len(v.sets) for v in self.inputs),
                        len(self.output.sets))[1]
         mus = [input_memberships(v, x, ops) for v, x in zip(self.inputs, xs)]
         strengths = rule_strengths(mus, self._groups(), self.and_op, ops)

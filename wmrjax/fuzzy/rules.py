@@ -152,7 +152,7 @@ def halving_reduce_list(xs: Sequence[Array], op: Callable, width: int) -> Array 
     """Reduce ``xs`` padded with empty slots to ``width`` (a power of two) by pairing
     slot ``i`` with slot ``i + width/2`` repeatedly; an empty slot is the identity.
 
-    This is the pairing of :func:`wmrjax.fuzzy.stacked.halving_reduce` (whose empty slots
+    This is the pairing of :func:`wmrjax.fuzzy._stacked.halving_reduce` (whose empty slots
     hold exact zeros, and ``max_nn(x, 0) == x`` exactly), so the unrolled and the stacked
     smooth engines compute the same non-associative smooth max.
     """

@@ -253,7 +253,7 @@ def set_polyline(s: FuzzySet, lo: float, hi: float) -> Polyline:
     return tuple(pts)
 
 
-def _poly_eval(poly: Polyline, x: float, side: int) -> float:
+def poly_eval(poly: Polyline, x: float, side: int) -> float:
     """Value of a polyline at x; at a vertical step take the left (-1) or right (+1) limit."""
     pts = poly
     if side < 0:
@@ -275,15 +275,15 @@ def polyline_min(p: Polyline, q: Polyline) -> Polyline:
     for x0, x1 in itertools.pairwise(xs):
         if x1 <= x0:
             continue
-        d0 = _poly_eval(p, x0, +1) - _poly_eval(q, x0, +1)
-        d1 = _poly_eval(p, x1, -1) - _poly_eval(q, x1, -1)
+        d0 = poly_eval(p, x0, +1) - poly_eval(q, x0, +1)
+        d1 = poly_eval(p, x1, -1) - poly_eval(q, x1, -1)
         if d0 * d1 < 0:
             extra.append(x0 + (x1 - x0) * d0 / (d0 - d1))
     xs = sorted(set(xs) | set(extra))
     out: list[tuple[float, float]] = []
     for x in xs:
-        left = min(_poly_eval(p, x, -1), _poly_eval(q, x, -1))
-        right = min(_poly_eval(p, x, +1), _poly_eval(q, x, +1))
+        left = min(poly_eval(p, x, -1), poly_eval(q, x, -1))
+        right = min(poly_eval(p, x, +1), poly_eval(q, x, +1))
         if x == xs[0]:
             out.append((x, right))
         elif x == xs[-1]:

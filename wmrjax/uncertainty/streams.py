@@ -1,28 +1,28 @@
 """A realisation's inputs drawn inside the time loop, a segment at a time, instead of
 before it.
 
-:meth:`wmrjax.scenarios.Scenario.sample` draws a run's measurement noise ``(N, 5)`` and
+:meth:`wmrjax.uncertainty.scenarios.Scenario.sample` draws a run's measurement noise ``(N, 5)`` and
 torque disturbance ``(N, 2)`` as arrays, which the loop then reads: ``O(N)`` memory per
-run. :meth:`wmrjax.scenarios.Scenario.stream` returns an :class:`InputStream` instead;
-:func:`wmrjax.rollout.rollout_terms` then runs its loop in segments and draws each
+run. :meth:`wmrjax.uncertainty.scenarios.Scenario.stream` returns an :class:`InputStream` instead;
+:func:`wmrjax.sim.rollout.rollout_terms` then runs its loop in segments and draws each
 segment's samples first, from the same random numbers:
 
 * the measurement noise is **bit-identical** to the array's rows (Threefry counters
-  ``5 k .. 5 k + 4`` for sample ``k``, see :mod:`wmrjax.threefry`);
+  ``5 k .. 5 k + 4`` for sample ``k``, see :mod:`wmrjax.uncertainty._threefry`);
 * the disturbance runs the same Butterworth filter from the same white input and initial
   state, in other blocks, so it equals the array to rounding (float64: ~1e-12; float32:
   the float32 accuracy of the filter, ~1e-3 of one standard deviation).
 
 The rollout also samples the reference a segment at a time and carries the model
 heading, so nothing of length N is left: not checkpointed, the segments have a fixed
-length (:func:`wmrjax.rollout.stream_segment`) and forward-mode memory does not depend on
+length (:func:`wmrjax.sim.rollout.stream_segment`) and forward-mode memory does not depend on
 the horizon at all; checkpointed (~sqrt(N) segments) it grows as one segment (tested).
 Speed: the same as the pre-drawn arrays for rollouts at batch 16 (SMC and FSMC, 40 s),
 which took reading each segment's draws by index in the layouts they are drawn in
 (:meth:`InputStream.draw_block`); SMC's forward-mode gradient is still 10-30 % slower
 streamed, FSMC's not measurably (docs/performance.md).
 The tuner streams by default (``--inputs stream``). Streams need Threefry keys under
-``jax_threefry_partitionable`` (JAX's default); :meth:`~wmrjax.scenarios.Scenario.stream`
+``jax_threefry_partitionable`` (JAX's default); :meth:`~wmrjax.uncertainty.scenarios.Scenario.stream`
 returns ``None`` otherwise and callers fall back to the arrays.
 """
 
@@ -33,8 +33,9 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from wmrjax import threefry
 from wmrjax.pytree import pytree_dataclass, static_field
+from wmrjax.uncertainty import _threefry as threefry
+from wmrjax.uncertainty._filter import run_filter
 
 __all__ = ["InputStream"]
 
@@ -49,7 +50,7 @@ class InputStream:
     raw Threefry keys), ``noise_std`` (5,), ``bias`` (2,) N m (already drawn), ``band_std``
     (2,) N m, ``bound`` (2,) N m, the filter's output ``gain`` () and initial state ``x0``
     (wheel, state) = (2, 2). Static: which components are drawn (``noise``, ``band``,
-    ``clip``), mirroring the zero components of :meth:`~wmrjax.scenarios.Scenario.sample`
+    ``clip``), mirroring the zero components of :meth:`~wmrjax.uncertainty.scenarios.Scenario.sample`
     (nothing is drawn for a zero magnitude), and the filter's ``cutoff`` (Hz) and
     ``period`` (s).
     """
@@ -82,7 +83,7 @@ class InputStream:
 
     def block(self, x: Array, b: Array, size: int) -> tuple[Array, Array, Array]:
         """Samples ``b size .. (b + 1) size - 1`` of both inputs, as arrays like
-        :meth:`~wmrjax.scenarios.Scenario.sample`'s rows: ``(x_next, noise (size, 5),
+        :meth:`~wmrjax.uncertainty.scenarios.Scenario.sample`'s rows: ``(x_next, noise (size, 5),
         disturbance (size, 2))``. The loop reads :meth:`draw_block` directly instead.
 
         Args:
@@ -137,8 +138,7 @@ def _sub_block(size: int, largest: int = 64) -> int:
 def _filter(x: Array, u: Array, cutoff: float, period: float, dtype: Any
             ) -> tuple[Array, Array]:
     """The Butterworth filter over ``u`` (wheel, size) from state ``x`` (wheel, state), in
-    sub-blocks that divide ``size`` (``wmrjax.scenarios._run_filter``): ``(x_end, y)``,
+    sub-blocks that divide ``size`` (:func:`wmrjax.uncertainty._filter.run_filter`): ``(x_end, y)``,
     ``y`` (wheel, size)."""
-    from wmrjax.scenarios import _run_filter  # the scenario owns its filter design
 
-    return _run_filter(x, u, cutoff, period, _sub_block(u.shape[1]), dtype, wheel_major=True)
+    return run_filter(x, u, cutoff, period, _sub_block(u.shape[1]), dtype, wheel_major=True)

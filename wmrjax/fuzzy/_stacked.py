@@ -132,7 +132,7 @@ def _cached_var_spec(var: FuzzyVariable, smooth: bool) -> _VarSpec:
 
 
 @functools.lru_cache(maxsize=256)
-def _slots(rules: tuple, sizes: tuple[int, ...], n_out: int) -> tuple[np.ndarray, int]:
+def slots(rules: tuple, sizes: tuple[int, ...], n_out: int) -> tuple[np.ndarray, int]:
     """Flat rule index (into the full grid, ``R`` = empty) of every slot, ``(n_out*G,)``."""
     arr = np.asarray(rules, dtype=int).reshape(sizes)
     flat = arr.reshape(-1)
@@ -187,7 +187,7 @@ def _strengths(engine: Any, xs: list[Array], ops: Any) -> tuple[Array, int]:
     conj = ops.min_nn if engine.and_op == "min" else (lambda p, q: p * q)
     sizes = tuple(len(v.sets) for v in engine.inputs)
     n_out = len(engine.output.sets)
-    g2 = _slots(engine.rules, sizes, n_out)[1]
+    g2 = slots(engine.rules, sizes, n_out)[1]
     w = None
     for m, sel in zip(mus, _premise_selectors(engine.rules, sizes, n_out)):
         # a selection: exact in any precision (one product by 1.0 per entry)
@@ -201,7 +201,7 @@ def _strengths(engine: Any, xs: list[Array], ops: Any) -> tuple[Array, int]:
 @functools.lru_cache(maxsize=256)
 def _premise_selectors(rules: tuple, sizes: tuple[int, ...], n_out: int) -> list[np.ndarray]:
     """Per input ``k``, the ``(n_out*G, n_k)`` one-hot matrix: slot -> its premise set."""
-    idx, _ = _slots(rules, sizes, n_out)
+    idx, _ = slots(rules, sizes, n_out)
     total = int(np.prod(sizes))
     out = [np.zeros((idx.size, n)) for n in sizes]
     for slot, flat in enumerate(idx):
@@ -334,7 +334,7 @@ def _crossing_cells(cells: list, levels: Array) -> tuple[Array, Array]:
 
 def stacked_output(engine: Any, xs: list[Array], ops: Any, quad_cells: int = 64) -> Array:
     """Engine output for flat inputs ``xs`` (each ``(N,)``) with ``ops`` (see module doc)."""
-    from wmrjax.fuzzy.smooth import quadrature_stacked
+    from wmrjax.fuzzy._quadrature import quadrature_stacked
 
     w, _g2 = _strengths(engine, xs, ops)
     agg = ops.max_nn if engine.aggregation == "max" else (lambda p, q: p + q)

@@ -20,14 +20,14 @@ class Trajectory:
     Attributes:
         t: (N,) sample times, s, from 0.
         state: (N, 5) true state ``(X, Y, theta, Xdot, Ydot)`` at each sample.
-        reference: :class:`~wmrjax.reference.RefSample` with (N, ...) leaves.
+        reference: :class:`~wmrjax.plant.reference.RefSample` with (N, ...) leaves.
         heading_model: (N,) the heading consistent with the model for this reference
-            (rad, see :func:`wmrjax.reference.model_heading`).
+            (rad, see :func:`wmrjax.plant.reference.model_heading`).
         torque: (N, 2) wheel torques ``(T_R, T_L)`` applied from each sample on, N m.
         signals: dict of the controller's internal signals, each (N, ...).
         final_state: (5,) state at ``t = N * control_period``.
         diverged: () bool, the run left the divergence bound (see
-            :class:`~wmrjax.rollout.DivergenceBound`) or became non-finite. From then on the
+            :class:`~wmrjax.sim.rollout.DivergenceBound`) or became non-finite. From then on the
             state is frozen and the torque recorded as 0, so nothing non-finite leaks out.
         diverged_at: () time of the first divergent sample, s (``inf`` if it never diverged).
     """

@@ -1,7 +1,7 @@
 """The claims of the paper's section V, each with a precise criterion, checked on numbers.
 
 :func:`evaluate_claims` is a pure function of per-run metric arrays (the dicts of
-:func:`wmrjax.metrics.summarise`, one (n,) array per key, per controller): one dict of
+:func:`wmrjax.analysis.metrics.summarise`, one (n,) array per key, per controller): one dict of
 arrays for the ``nominal`` scenario and one for the ``paper`` scenario (uncertainty,
 disturbance and noise). It returns one record per claim: the paper's statement, where the
 paper makes it, the criterion, the measured numbers, the verdict and, where the verdict

@@ -64,16 +64,16 @@ bit-identical realisations, and scenarios that share a component give that compo
 ``params_only`` equals the plant drawn by ``paper``). Components whose magnitudes are
 all zero are exact zeros (nothing is drawn). Runs of an ensemble use different keys
 (``jax.random.split``), hence independent draws. The Gaussian draws (measurement noise,
-the disturbance filter's input) come from :func:`wmrjax.threefry.normal`: the bits of
+the disturbance filter's input) come from :func:`wmrjax.uncertainty._threefry.normal`: the bits of
 ``jax.random.normal``, several times faster on CPU.
 
 ``sample`` compiles once per (scenario, n_ctrl, control_period) and then runs from the
 cache; inside a caller's ``jit`` / ``vmap`` it is simply traced in.
 
 ``stream`` gives the same realisation with its noise and disturbance as a
-:class:`~wmrjax.streams.InputStream` that the loop draws a segment at a time (the noise
+:class:`~wmrjax.uncertainty.streams.InputStream` that the loop draws a segment at a time (the noise
 bit-identical, the disturbance equal to rounding): no ``(n_ctrl, ...)`` arrays at all,
-which :func:`wmrjax.ensemble.ensemble_terms` uses with ``stream=True``.
+which :func:`wmrjax.montecarlo.ensemble.ensemble_terms` uses with ``stream=True``.
 
 dtype: everything a realisation holds has JAX's default float dtype (float32 unless
 ``jax_enable_x64`` is on).
@@ -146,9 +146,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from wmrjax import threefry
-from wmrjax.params import RobotParams
-from wmrjax.streams import InputStream
+from wmrjax.plant.params import RobotParams
+from wmrjax.uncertainty import _threefry as threefry
+from wmrjax.uncertainty._filter import band_limited_noise, filter_design, filter_start
+from wmrjax.uncertainty.streams import InputStream
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -242,7 +243,7 @@ class ParamSpread:
     """Relative half-width ``w`` (dimensionless, ``0 <= w < 1``) per RobotParams field.
 
     The true value is ``nominal · (1 + w · U(−1, 1))``: ``w = 0.2`` means ±20 %. Field names
-    are those of :class:`~wmrjax.params.RobotParams`.
+    are those of :class:`~wmrjax.plant.params.RobotParams`.
     """
 
     M: float = 0.0
@@ -343,129 +344,6 @@ def _map_params(params: RobotParams, fn: Any) -> RobotParams:
 
 def _as_dtype(params: RobotParams, dtype: Any) -> RobotParams:
     return _map_params(params, lambda _name, leaf: jnp.asarray(leaf, dtype))
-
-
-# ---------------------------------------------------------------- band-limited torque
-def _butterworth2(cutoff: float, period: float) -> tuple[np.ndarray, np.ndarray]:
-    """Digital 2nd-order Butterworth low-pass ``(b, a)``, −3 dB at ``cutoff`` Hz, float64.
-
-    Bilinear transform with pre-warping, so the −3 dB point is exactly at ``cutoff``; the same
-    coefficients as ``scipy.signal.butter(2, cutoff, fs=1/period)``.
-    """
-    k = math.tan(math.pi * cutoff * period)
-    s2 = math.sqrt(2.0)
-    norm = 1.0 + s2 * k + k * k
-    b0 = k * k / norm
-    b = np.array([b0, 2.0 * b0, b0])
-    a = np.array([1.0, 2.0 * (k * k - 1.0) / norm, (1.0 - s2 * k + k * k) / norm])
-    return b, a
-
-
-@functools.lru_cache(maxsize=64)
-def _filter_design(cutoff: float, period: float) -> tuple[np.ndarray, ...]:
-    """State space of the filter (transposed direct form II) and its stationary statistics.
-
-    ``y_k = x_k[0] + d u_k``, ``x_{k+1} = A x_k + B u_k``. For unit-variance white ``u``:
-    ``P`` solves ``P = A P Aᵀ + B Bᵀ`` (stationary state covariance), ``L Lᵀ = P`` draws the
-    initial state, and ``gain = 1 / std(y)`` makes the output unit-variance.
-    """
-    b, a = _butterworth2(cutoff, period)
-    d = b[0]
-    A = np.array([[-a[1], 1.0], [-a[2], 0.0]])
-    B = np.array([b[1] - a[1] * d, b[2] - a[2] * d])
-    # Discrete Lyapunov equation through vec(): (I − A⊗A) vec(P) = vec(B Bᵀ); 4×4, exact enough.
-    P = np.linalg.solve(np.eye(4) - np.kron(A, A), np.outer(B, B).ravel()).reshape(2, 2)
-    P = 0.5 * (P + P.T)
-    lam, vec = np.linalg.eigh(P)
-    L = vec * np.sqrt(np.clip(lam, 0.0, None))  # P = L Lᵀ without needing P > 0 strictly
-    var_y = P[0, 0] + d * d
-    return A, B, np.array(d), L, np.array(1.0 / math.sqrt(var_y))
-
-
-_FILTER_BLOCK = 64
-"""Samples per block of the blocked filter recursion (:func:`_block_filter`)."""
-
-
-@functools.lru_cache(maxsize=64)
-def _block_filter(cutoff: float, period: float, block: int) -> tuple[np.ndarray, ...]:
-    """The filter of :func:`_filter_design` advanced ``block`` samples at a time, float64.
-
-    For one block of inputs ``u_0 .. u_{K-1}`` starting in state ``x``:
-    ``y = H u + O x`` and the next block starts in ``x' = A^K x + R u``, with ``H`` the
-    lower-triangular Toeplitz matrix of the impulse response (``h_0 = d``,
-    ``h_j = C A^{j-1} B``, ``C = (1, 0)``), ``O`` the rows ``C A^i`` and ``R`` the columns
-    ``A^{K-1-j} B``. Returns ``(H, O, A^K, R)``.
-    """
-    A, B, d, _, _ = _filter_design(cutoff, period)
-    powers = [np.eye(2)]
-    for _ in range(block):
-        powers.append(A @ powers[-1])
-    O = np.stack([p[0] for p in powers[:block]])  # (K, 2)
-    h = np.concatenate([[float(d)], [O[j - 1] @ B for j in range(1, block)]])
-    lag = np.arange(block)[:, None] - np.arange(block)[None, :]
-    H = np.where(lag >= 0, h[np.clip(lag, 0, None)], 0.0)  # (K, K)
-    R = np.stack([powers[block - 1 - j] @ B for j in range(block)], axis=1)  # (2, K)
-    return H, O, powers[block], R
-
-
-def _filter_start(z: jax.Array, L: jax.Array) -> jax.Array:
-    """The filters' stationary initial states (wheel, state) = ``L z`` per wheel, from the
-    first two rows ``z`` (row, wheel) of the white draw."""
-    return z.T @ L.T
-
-
-def _band_limited_noise(
-    key: jax.Array, n_ctrl: int, period: float, cutoff: float, dtype: Any
-) -> jax.Array:
-    """``(n_ctrl, 2)`` stationary unit-variance low-pass Gaussian noise, one column per wheel.
-
-    The filter runs a block of :data:`_FILTER_BLOCK` samples per step (:func:`_block_filter`):
-    only the block-start states go through a sequential loop (n_ctrl / 64 steps), and the
-    outputs are two matrix products. Equal to the sample-by-sample recursion up to rounding
-    (tested against ``scipy.signal.lfilter``; in float32 the blocked form is the more
-    accurate of the two, as its sums are shorter), and 2-3x faster on CPU, where the
-    sample-by-sample loop is bound by its per-step overhead.
-    """
-    _, _, _, L, gain = _filter_design(cutoff, period)
-    K = _FILTER_BLOCK
-    # One draw (cheaper to compile under vmap than two): the first two rows give the
-    # stationary initial state of each wheel's filter, the rest is the white input.
-    z = threefry.normal(key, (n_ctrl + 2, _N_WHEEL), dtype)
-    x0 = _filter_start(z[:2], jnp.asarray(L, dtype))
-    n_blocks = -(-n_ctrl // K)
-    # Zeros after the last input: the filter is causal, so they change no kept output.
-    white = jnp.pad(z[2:], ((0, n_blocks * K - n_ctrl), (0, 0)))
-    _, y = _run_filter(x0, white, cutoff, period, K, dtype)
-    return jnp.asarray(gain, dtype) * y[:n_ctrl]
-
-
-def _run_filter(x0: jax.Array, u: jax.Array, cutoff: float, period: float, block: int,
-                dtype: Any, wheel_major: bool = False) -> tuple[jax.Array, jax.Array]:
-    """The filter over ``u`` (samples, wheel), a whole number of ``block``-sample blocks,
-    from the state ``x0`` (wheel, state): ``(x_end, y)`` with ``y`` (samples, wheel).
-    ``wheel_major``: ``u`` and ``y`` are (wheel, samples) instead (the streams' layout).
-
-    Only the block-start states go through a sequential loop; the outputs are two matrix
-    products (:func:`_block_filter`). Used by the drawn arrays and by the streams.
-    """
-    H, O, AK, R = (jnp.asarray(v, dtype) for v in _block_filter(cutoff, period, block))
-    n_blocks = u.shape[1 if wheel_major else 0] // block
-    if wheel_major:
-        ub = u.reshape(_N_WHEEL, n_blocks, block)
-        drive = jnp.einsum("sj,wbj->bws", R, ub)  # (block, wheel, state): R u per block
-    else:
-        ub = u.reshape(n_blocks, block, _N_WHEEL)
-        drive = jnp.einsum("sj,bjw->bws", R, ub)
-
-    def step(x: jax.Array, w: jax.Array) -> tuple[jax.Array, jax.Array]:
-        return x @ AK.T + w, x
-
-    x_end, starts = jax.lax.scan(step, x0, drive, unroll=8)  # (block, wheel, state)
-    if wheel_major:
-        y = jnp.einsum("ij,wbj->wbi", H, ub) + jnp.einsum("is,bws->wbi", O, starts)
-        return x_end, y.reshape(_N_WHEEL, n_blocks * block)
-    y = jnp.einsum("ij,bjw->biw", H, ub) + jnp.einsum("is,bws->biw", O, starts)
-    return x_end, y.reshape(n_blocks * block, _N_WHEEL)
 
 
 # ---------------------------------------------------------------------------- scenario
@@ -636,9 +514,9 @@ class Scenario:
         self, key: jax.Array, nominal: RobotParams, n_ctrl: int, control_period: float
     ) -> tuple[RobotParams, jax.Array, InputStream] | None:
         """The realisation of ``key`` with its noise and disturbance as an
-        :class:`~wmrjax.streams.InputStream` (made inside the loop, a segment at a time) instead
+        :class:`~wmrjax.uncertainty.streams.InputStream` (made inside the loop, a segment at a time) instead
         of arrays: ``(plant, state_offset, stream)``, the plant and offset bit-identical to
-        :meth:`sample`'s. ``None`` when the key is not one :mod:`wmrjax.threefry` can draw
+        :meth:`sample`'s. ``None`` when the key is not one :mod:`wmrjax.uncertainty._threefry` can draw
         elements from (then use :meth:`sample`)."""
         n_ctrl, period = _check_horizon(n_ctrl, control_period)
         self._check_cutoff(period)
@@ -652,11 +530,11 @@ class Scenario:
         bias = self._disturbance_bias(keys["disturbance_bias"], dtype)
         band = max(self.disturbance_std) > 0.0
         gain, x0 = jnp.zeros((), dtype), jnp.zeros((_N_WHEEL, 2), dtype)
-        if band:  # the first two rows of the (N + 2, 2) draw, as _band_limited_noise
-            _, _, _, L, g = _filter_design(self.disturbance_cutoff, period)
+        if band:  # the first two rows of the (N + 2, 2) draw, as band_limited_noise
+            _, _, _, L, g = filter_design(self.disturbance_cutoff, period)
             gain = jnp.asarray(g, dtype)
             z = threefry.normal_elements(keys["disturbance_band"], jnp.uint32(0), 4, dtype)
-            x0 = _filter_start(z.reshape(2, _N_WHEEL), jnp.asarray(L, dtype))
+            x0 = filter_start(z.reshape(2, _N_WHEEL), jnp.asarray(L, dtype))
         stream = InputStream(
             noise_key=keys["measurement"], band_key=keys["disturbance_band"],
             noise_std=jnp.asarray(self.measurement_noise_std, dtype), bias=bias,
@@ -713,7 +591,7 @@ class Scenario:
     ) -> jax.Array:
         out = jnp.zeros((n_ctrl, _N_WHEEL), dtype) + self._disturbance_bias(k_bias, dtype)
         if max(self.disturbance_std) > 0.0:
-            band = _band_limited_noise(k_band, n_ctrl, period, self.disturbance_cutoff, dtype)
+            band = band_limited_noise(k_band, n_ctrl, period, self.disturbance_cutoff, dtype)
             out = out + jnp.asarray(self.disturbance_std, dtype) * band
         if not self._disturbed:
             return out

@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from wmrjax.io import atomic_write_json
+from wmrjax.io.atomic import atomic_write_json
 
 __all__ = ["FORMAT", "gains_to_dict", "load_gains", "save_gains"]
 

@@ -98,12 +98,12 @@ def run_cli(main: Any, argv: list[str] | None, prog: str) -> int:
 
 def program_start() -> None:
     """What every command-line program does first, before JAX starts: one CPU device per
-    core (:func:`wmrjax.sharding.cpu_device_per_core`) and XLA-CPU's code generation flags
-    (:func:`wmrjax.cpu_codegen.use_cpu_codegen_flags`). Called from the programs'
+    core (:func:`wmrjax.runtime.sharding.cpu_device_per_core`) and XLA-CPU's code generation flags
+    (:func:`wmrjax.runtime.cpu_codegen.use_cpu_codegen_flags`). Called from the programs'
     ``__main__`` blocks, not on import: a process that imports a program keeps its own
     devices and flags. The notebooks call it in their import cell, before JAX starts."""
-    from wmrjax.cpu_codegen import use_cpu_codegen_flags
-    from wmrjax.sharding import cpu_device_per_core
+    from wmrjax.runtime.cpu_codegen import use_cpu_codegen_flags
+    from wmrjax.runtime.sharding import cpu_device_per_core
 
     cpu_device_per_core()
     use_cpu_codegen_flags()

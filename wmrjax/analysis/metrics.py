@@ -1,4 +1,4 @@
-"""Scalar and per-wheel metrics of a closed-loop run (a :class:`~wmrjax.trajectory.Trajectory`).
+"""Scalar and per-wheel metrics of a closed-loop run (a :class:`~wmrjax.sim.trajectory.Trajectory`).
 
 Notation (one run; a batched run adds the same leading axes ``...`` to every leaf, and
 every metric here accepts them and returns them in front of its own shape):
@@ -41,7 +41,7 @@ Chattering (the torque's fast switching, the paper's concern with the SMC):
   power above the cut-off (a rectangular window leaks ~1/f² from a ramp).
 
 Diverged runs: a rollout freezes the state and records zero torque from the first
-divergent sample on (see :class:`~wmrjax.trajectory.Trajectory`), so every metric is
+divergent sample on (see :class:`~wmrjax.sim.trajectory.Trajectory`), so every metric is
 finite, but it then mixes a frozen robot with a moving reference and a torque jump to 0.
 Callers must look at ``traj.diverged`` (``summarise`` reports it) before trusting them.
 
@@ -162,7 +162,7 @@ def settle_weights(traj: Any, settle_time: Array = 0.0) -> Array:
     return (t >= jnp.asarray(settle_time, t.dtype) - tol).astype(t.dtype)
 
 
-def _safe_sqrt(x: Array) -> Array:
+def safe_sqrt(x: Array) -> Array:
     """``sqrt`` whose gradient at 0 is 0 (not inf or nan); ``nan`` passes through."""
     pos = x > 0
     return jnp.where(pos, jnp.sqrt(jnp.where(pos, x, 1.0)), jnp.where(jnp.isnan(x), x, 0.0))
@@ -208,12 +208,12 @@ def _pos_error_sq(traj: Any) -> Array:
 def rms_position_error(traj: Any, settle_time: Array = 0.0) -> Array:
     """RMS of the error norm ``|q_d - q|`` over the samples ``t_k >= settle_time``, m. (...)."""
     ms = _wmean(_pos_error_sq(traj), settle_weights(traj, settle_time), axis=-1)
-    return _safe_sqrt(ms)
+    return safe_sqrt(ms)
 
 
 def max_position_error(traj: Any, settle_time: Array = 0.0) -> Array:
     """Maximum over the samples ``t_k >= settle_time`` of ``|q_d - q|``, m. Shape (...)."""
-    norm = _safe_sqrt(_pos_error_sq(traj))
+    norm = safe_sqrt(_pos_error_sq(traj))
     return _wmax(norm, settle_weights(traj, settle_time), axis=-1)
 
 
@@ -221,7 +221,7 @@ def rms_axis_error(traj: Any, settle_time: Array = 0.0) -> Array:
     """RMS per axis of ``q_d - q`` over ``t_k >= settle_time``, m. Shape (..., 2): (X, Y)."""
     e = _channels_first(_pos_error(traj))
     w = settle_weights(traj, settle_time)[..., None, :]
-    return _safe_sqrt(_wmean(e**2, w, axis=-1))
+    return safe_sqrt(_wmean(e**2, w, axis=-1))
 
 
 def max_axis_error(traj: Any, settle_time: Array = 0.0) -> Array:
@@ -255,7 +255,7 @@ def heading_error(traj: Any, heading: str = "paper") -> Array:
 def rms_heading_error(traj: Any, heading: str = "paper", settle_time: Array = 0.0) -> Array:
     """RMS of :func:`heading_error` over ``t_k >= settle_time``, rad. Shape (...)."""
     err = heading_error(traj, heading)
-    return _safe_sqrt(_wmean(err**2, settle_weights(traj, settle_time), axis=-1))
+    return safe_sqrt(_wmean(err**2, settle_weights(traj, settle_time), axis=-1))
 
 
 # ------------------------------------------------------------------------- torques
@@ -274,7 +274,7 @@ def rms_torque(traj: Any, settle_time: Array = 0.0) -> Array:
     # 1 ulp apart between the 1-device and 4-device programs (XLA split it differently),
     # which broke the bit-identity across device counts that tests/test_sharding.py checks.
     w = settle_weights(traj, settle_time)[..., None]
-    return _safe_sqrt(_wmean(_torque(traj) ** 2, w, axis=-2))
+    return safe_sqrt(_wmean(_torque(traj) ** 2, w, axis=-2))
 
 
 def peak_torque(traj: Any, settle_time: Array = 0.0) -> Array:

@@ -2,14 +2,14 @@
 
 ``ensemble_rollout(controller, gains, scenario, keys, ...)`` draws, for each key, the
 true plant, the torque disturbance, the measurement noise and the initial-state offset
-from :mod:`wmrjax.scenarios`, and simulates the closed loop with the controller keeping
+from :mod:`wmrjax.uncertainty.scenarios`, and simulates the closed loop with the controller keeping
 the ``nominal`` model. Keys, not arrays of draws, go through ``vmap``: nothing of size
 ``n_runs x N`` is made before the loop needs it.
 
 The initial state of a run is at rest on ``q_d(0)`` with the reference heading, plus the
 realisation's offset (and ``offset0``, a deterministic offset shared by all runs).
 
-``ensemble_terms`` is the same ensemble through :func:`wmrjax.rollout.rollout_terms`: only
+``ensemble_terms`` is the same ensemble through :func:`wmrjax.sim.rollout.rollout_terms`: only
 the tuning cost's terms, accumulated in the loop (what the tuner differentiates).
 """
 
@@ -20,11 +20,11 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from wmrjax.params import RobotParams
-from wmrjax.reference import Reference
-from wmrjax.rollout import DivergenceBound, make_time_grid, rollout, rollout_terms
-from wmrjax.running import RunTerms
-from wmrjax.trajectory import Trajectory
+from wmrjax.plant.params import RobotParams
+from wmrjax.plant.reference import Reference
+from wmrjax.sim.rollout import DivergenceBound, make_time_grid, rollout, rollout_terms
+from wmrjax.sim.running import RunTerms
+from wmrjax.sim.trajectory import Trajectory
 
 __all__ = ["ensemble_rollout", "ensemble_terms", "initial_state", "run_one", "run_one_terms"]
 
@@ -46,7 +46,7 @@ def _run(simulate: Any, controller: Any, gains: Any, scenario: Any, key: Array,
          bound: DivergenceBound = DEFAULT_BOUND, checkpoint_every: int | None = None,
          stream: bool = False) -> Any:
     """``simulate`` (:func:`rollout` or :func:`rollout_terms`) on the realisation of ``key``;
-    ``stream``: its inputs as an :class:`~wmrjax.streams.InputStream` when the key allows
+    ``stream``: its inputs as an :class:`~wmrjax.uncertainty.streams.InputStream` when the key allows
     (only :func:`rollout_terms` takes one), else as arrays."""
     grid = make_time_grid(t_final, dt, control_period)
     drawn = scenario.stream(key, nominal, grid.n_samples, grid.control_period) \
@@ -83,14 +83,14 @@ def run_one_terms(controller: Any, gains: Any, scenario: Any, key: Array,
                   control_period: float | None = None, offset0: Array | None = None,
                   bound: DivergenceBound = DEFAULT_BOUND,
                   checkpoint_every: int | None = None, stream: bool = False) -> RunTerms:
-    """:func:`run_one` through :func:`~wmrjax.rollout.rollout_terms`: the tuning cost's
+    """:func:`run_one` through :func:`~wmrjax.sim.rollout.rollout_terms`: the tuning cost's
     terms of the run, with no per-sample record (same keyword arguments).
 
     ``stream=True``: the noise and disturbance are made inside the loop, a segment at a
-    time (:meth:`~wmrjax.scenarios.Scenario.stream`), and so is the reference: nothing of
+    time (:meth:`~wmrjax.uncertainty.scenarios.Scenario.stream`), and so is the reference: nothing of
     size ``N`` exists, and forward-mode memory does not depend on the horizon (rollouts
-    as fast as with the arrays; see :mod:`wmrjax.streams`). With keys
-    :mod:`wmrjax.threefry` cannot slice, the arrays are used.
+    as fast as with the arrays; see :mod:`wmrjax.uncertainty.streams`). With keys
+    :mod:`wmrjax.uncertainty._threefry` cannot slice, the arrays are used.
     """
     return _run(rollout_terms, controller, gains, scenario, key, nominal, reference,
                 t_final=t_final, dt=dt, control_period=control_period, offset0=offset0,

@@ -7,7 +7,7 @@ come from forward-mode autodiff in ``t`` (exact, no finite differences), and
 reference does not depend on the robot's state, so rollouts sample it on the control
 grid before the time loop.
 
-Headings (radians, the module convention of :mod:`wmrjax.dynamics`: ``theta = 0`` faces
+Headings (radians, the module convention of :mod:`wmrjax.plant.dynamics`: ``theta = 0`` faces
 +Y, ``f = (-sin theta, cos theta)``):
 
 * ``heading(t)`` is the reference's own heading: the paper's ``psi_d`` for
@@ -222,7 +222,7 @@ class PaperReference(Reference):
 
 def paper_reference(params: Any = None) -> PaperReference:
     """The paper's reference for robot ``params`` (default :class:`RobotParams`)."""
-    from wmrjax.params import RobotParams
+    from wmrjax.plant.params import RobotParams
 
     p = RobotParams() if params is None else params
     return PaperReference(A=3.9596 * p.a * p.R / p.l, B=50.0 * p.R)

@@ -32,7 +32,7 @@ float32 on 2 CPU cores); derivatives (``grad``, ``jvp``, ``vmap`` of either) go 
 ``jax.custom_jvp`` as per-point partials times tangents: the input partials by complex step
 on the same unrolled code (complex elements, the value's graph, a few fused loops), the
 temperature's and those of structures without a closed form through the same function
-written in stacked form (:mod:`wmrjax.fuzzy.stacked`), because XLA compiles autodiff of the
+written in stacked form (:mod:`wmrjax.fuzzy._stacked`), because XLA compiles autodiff of the
 unrolled graph badly (reverse: 25-80 ms per 1024-point gradient, 20-60 s to compile;
 forward: ~1500 kernels). The forms agree to 1e-15 (value) and 1e-11 (partials; tested).
 See :func:`wmrjax.fuzzy.engine._partials_fn`.
@@ -122,7 +122,7 @@ def quadrature_stacked(
     grades at the static nodes are exact constants; only the implication and the
     aggregation act on the traced strengths.
     """
-    from wmrjax.fuzzy.stacked import halving_reduce
+    from wmrjax.fuzzy._stacked import halving_reduce
 
     out = engine.output
     u, wq = _quadrature_nodes(out, cells)

@@ -15,7 +15,7 @@ from typing import Any
 import jax
 import numpy as np
 
-from wmrjax.io import atomic_write_bytes
+from wmrjax.io.atomic import atomic_write_bytes
 
 __all__ = ["load_checkpoint", "save_checkpoint", "to_numpy"]
 

@@ -6,7 +6,7 @@ the results back to the host; :mod:`jax` does the distribution (``shard_map`` ru
 single-device program on each device's slice), nothing here schedules work.
 
 * :func:`ensemble_mesh` -- the mesh over ``jax.devices()`` (every device of every process
-  when :mod:`jax.distributed` is initialised; see :mod:`wmrjax.distributed`), or the first
+  when :mod:`jax.distributed` is initialised; see :mod:`wmrjax.runtime.distributed`), or the first
   ``devices`` of them. Any backend: CPU, GPU or TPU, whatever JAX sees.
 * :func:`pad_to_multiple`, :func:`pad_rows` -- a run count rounded up to a multiple of
   the device count, and a (n, ...) array padded with copies of its last row (a padded run

@@ -1,7 +1,7 @@
 """Physical parameters of the robot, as a JAX pytree.
 
 Notation (see ``MODEL.md`` of the project and the module docstring of
-:mod:`wmrjax.dynamics`): the robot is a differential drive whose centre of mass
+:mod:`wmrjax.plant.dynamics`): the robot is a differential drive whose centre of mass
 (CoM) sits a distance ``a`` ahead of the wheel-axle midpoint.
 
 ======  =====================================================  =========  ============

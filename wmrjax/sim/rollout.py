@@ -10,9 +10,9 @@ the loop (the loop only reads it). The controller sees ``meas = state + noise``;
 runs with its *true* parameters ``plant`` while the controller uses ``nominal``: their
 difference is the model uncertainty.
 
-``rollout`` returns the whole record (:class:`~wmrjax.trajectory.Trajectory`);
+``rollout`` returns the whole record (:class:`~wmrjax.sim.trajectory.Trajectory`);
 ``rollout_terms`` runs the same loop but keeps only running sums of the tuning cost's
-terms in the carry (:mod:`wmrjax.running`), so its memory does not grow with the horizon
+terms in the carry (:mod:`wmrjax.sim.running`), so its memory does not grow with the horizon
 under differentiation (what the tuner uses).
 """
 
@@ -27,15 +27,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from wmrjax import running
+from wmrjax.analysis.metrics import wrap_angle
 from wmrjax.controllers.base import Controller
-from wmrjax.dynamics import PlantTerms, plant_terms, state_derivative
-from wmrjax.metrics import wrap_angle
-from wmrjax.params import RobotParams
-from wmrjax.reference import Reference, heading_nodes, model_heading, model_heading_step
-from wmrjax.running import RunTerms
-from wmrjax.streams import InputStream
-from wmrjax.trajectory import Trajectory
+from wmrjax.plant.dynamics import PlantTerms, plant_terms, state_derivative
+from wmrjax.plant.params import RobotParams
+from wmrjax.plant.reference import Reference, heading_nodes, model_heading, model_heading_step
+from wmrjax.sim import running
+from wmrjax.sim.running import RunTerms
+from wmrjax.sim.trajectory import Trajectory
+from wmrjax.uncertainty.streams import InputStream
 
 __all__ = ["DivergenceBound", "TimeGrid", "make_time_grid", "rk4_step", "rollout", "rollout_terms",
            "sqrt_segment", "stream_segment"]
@@ -104,7 +104,7 @@ def rk4_step(params: RobotParams | PlantTerms, state: Array, torque: Array,
              disturbance: Array | None, dt: float) -> Array:
     """One classical Runge-Kutta step of ``dt`` seconds with the torque held constant.
 
-    ``params`` may be the plant's precomputed :class:`~wmrjax.dynamics.PlantTerms`."""
+    ``params`` may be the plant's precomputed :class:`~wmrjax.plant.dynamics.PlantTerms`."""
     f = partial(state_derivative, params, torque=torque, disturbance=disturbance)
     k1 = f(state)
     k2 = f(state + (dt / 2) * k1)
@@ -129,7 +129,7 @@ def rollout(
     bound: DivergenceBound = DivergenceBound(),
     checkpoint_every: int | None = None,
 ) -> Trajectory:
-    """Simulate the closed loop and return its :class:`~wmrjax.trajectory.Trajectory`.
+    """Simulate the closed loop and return its :class:`~wmrjax.sim.trajectory.Trajectory`.
 
     Args:
         controller: static structure (see :mod:`wmrjax.controllers`).
@@ -178,14 +178,14 @@ def rollout_terms(
     inputs: InputStream | None = None,
 ) -> RunTerms:
     """The same closed loop as :func:`rollout` (same arguments), returning only the tuning
-    cost's terms (:class:`~wmrjax.running.RunTerms`), accumulated inside the loop.
+    cost's terms (:class:`~wmrjax.sim.running.RunTerms`), accumulated inside the loop.
 
     Nothing per sample is recorded; with ``checkpoint_every`` the reverse pass stores one
     carry per segment plus one segment's steps. The terms equal
-    ``wmrjax.objective.run_terms(rollout(...))`` to rounding (tested in float64).
+    ``wmrjax.tune.cost.run_terms(rollout(...))`` to rounding (tested in float64).
 
     ``inputs``: the realisation's noise and disturbance as an
-    :class:`~wmrjax.streams.InputStream` (:meth:`wmrjax.scenarios.Scenario.stream`), made
+    :class:`~wmrjax.uncertainty.streams.InputStream` (:meth:`wmrjax.uncertainty.scenarios.Scenario.stream`), made
     in the loop a segment at a time (``checkpoint_every`` samples, else
     :func:`stream_segment`) instead of read from ``(N, ...)`` arrays, and the reference
     sampled per segment too: then nothing of length N exists, and without
@@ -196,7 +196,7 @@ def rollout_terms(
         raise ValueError("rollout_terms: pass either inputs= (an InputStream) or the "
                          "disturbance / measurement_noise arrays, not both")
     if inputs is not None and not isinstance(inputs, InputStream):
-        raise TypeError(f"inputs must be a wmrjax.streams.InputStream, got "
+        raise TypeError(f"inputs must be a wmrjax.uncertainty.streams.InputStream, got "
                         f"{type(inputs).__name__}")
     grid = _check(controller, plant, nominal, reference, t_final, dt, control_period, state0,
                   disturbance, measurement_noise, checkpoint_every)

@@ -39,7 +39,7 @@ from typing import Any
 
 import jax.numpy as jnp
 
-from wmrjax.params import RobotParams
+from wmrjax.plant.params import RobotParams
 from wmrjax.pytree import pytree_dataclass
 
 __all__ = [
@@ -147,7 +147,7 @@ class PlantTerms:
     A rollout evaluates the dynamics ``4 * substeps`` times per control sample; with a
     batch of randomised plants each of these constants is a per-run array, and XLA does
     not hoist their divisions out of the time loop, so :func:`rollout
-    <wmrjax.rollout.rollout>` builds them once with :func:`plant_terms` (differentiable in
+    <wmrjax.sim.rollout.rollout>` builds them once with :func:`plant_terms` (differentiable in
     every :class:`RobotParams` field) and the loop only multiplies.
 
     Attributes (each of the parameters' shape):

@@ -1,9 +1,9 @@
 """The tuning cost's per-run terms, accumulated inside the time loop (no per-sample record).
 
-:func:`wmrjax.objective.run_terms` computes the four terms of the tuning cost from a
-recorded :class:`~wmrjax.trajectory.Trajectory`. That record is ``O(N)`` memory per run
+:func:`wmrjax.tune.cost.run_terms` computes the four terms of the tuning cost from a
+recorded :class:`~wmrjax.sim.trajectory.Trajectory`. That record is ``O(N)`` memory per run
 and, under forward-mode differentiation, ``O(N)`` per tangent direction too.
-:func:`wmrjax.rollout.rollout_terms` instead carries running sums through the loop and
+:func:`wmrjax.sim.rollout.rollout_terms` instead carries running sums through the loop and
 returns the same numbers (equal to rounding, tested in float64) with memory independent of
 the horizon: flat for forward mode, ``O(sqrt N)`` for checkpointed reverse mode.
 
@@ -18,7 +18,7 @@ Notation (one run, ``k = 0 .. N-1`` the control samples, ``Δ`` the control peri
     chatter = mean over wheels of sum_{k>=1} |T_k - T_{k-1}| / (N Δ)   N m / s
     effort  = mean over wheels of sqrt(sum_k T_k^2 / N)            N m
 
-(:mod:`wmrjax.metrics` defines each; the state is the one at the start of sample ``k``,
+(:mod:`wmrjax.analysis.metrics` defines each; the state is the one at the start of sample ``k``,
 exactly what the trajectory records.) The sums are compensated (Kahan): a float32 sum of
 40 000 positive terms would otherwise carry up to ~1e-3 relative error, where XLA's own
 reductions over a recorded array stay near 1e-6.
@@ -30,7 +30,7 @@ from typing import Any
 
 import jax.numpy as jnp
 
-from wmrjax.metrics import _safe_sqrt
+from wmrjax.analysis.metrics import safe_sqrt
 from wmrjax.pytree import pytree_dataclass
 
 __all__ = ["RunTerms", "RunningSums", "finish", "start", "update"]
@@ -54,14 +54,14 @@ class RunningSums:
 
 @pytree_dataclass
 class RunTerms:
-    """What :func:`wmrjax.rollout.rollout_terms` returns for one run (a batch adds axes).
+    """What :func:`wmrjax.sim.rollout.rollout_terms` returns for one run (a batch adds axes).
 
     Attributes:
         terms: ``{"track", "heading", "chatter", "effort"}``, each (), units in the module
-            docstring; the keys of :data:`wmrjax.objective.TERMS`.
+            docstring; the keys of :data:`wmrjax.tune.cost.TERMS`.
         final_state: (5,) state at ``t = N Δ``.
-        diverged: () bool, as :attr:`wmrjax.trajectory.Trajectory.diverged`.
-        diverged_at: () s, as :attr:`wmrjax.trajectory.Trajectory.diverged_at`.
+        diverged: () bool, as :attr:`wmrjax.sim.trajectory.Trajectory.diverged`.
+        diverged_at: () s, as :attr:`wmrjax.sim.trajectory.Trajectory.diverged_at`.
     """
 
     terms: dict
@@ -80,7 +80,7 @@ def start(dtype: Any) -> RunningSums:
 def update(acc: RunningSums, position_error: Array, heading_error: Array,
            torque: Array) -> RunningSums:
     """Add sample ``k``: ``position_error`` (2,) m, ``heading_error`` () rad (already
-    wrapped, :func:`wmrjax.metrics.wrap_angle`), ``torque`` (2,) N m as recorded (0 once
+    wrapped, :func:`wmrjax.analysis.metrics.wrap_angle`), ``torque`` (2,) N m as recorded (0 once
     diverged)."""
     jump = jnp.where(acc.started, jnp.abs(torque - acc.last_torque), 0.0)
     x = jnp.stack([position_error[0] ** 2 + position_error[1] ** 2, heading_error**2,
@@ -98,8 +98,8 @@ def finish(acc: RunningSums, n_samples: int, period: Array) -> dict[str, Array]:
     mean = acc.total / n_samples
     duration = n_samples * period
     return {
-        "track": _safe_sqrt(mean[0]),
-        "heading": _safe_sqrt(mean[1]),
+        "track": safe_sqrt(mean[0]),
+        "heading": safe_sqrt(mean[1]),
         "chatter": 0.5 * (acc.total[2] + acc.total[3]) / duration,
-        "effort": 0.5 * (_safe_sqrt(mean[4]) + _safe_sqrt(mean[5])),
+        "effort": 0.5 * (safe_sqrt(mean[4]) + safe_sqrt(mean[5])),
     }

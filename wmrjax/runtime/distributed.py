@@ -1,4 +1,5 @@
-"""Several processes (hosts) as one JAX program: ``jax.distributed``, started from options.
+"""Several processes (hosts) as one JAX program: ``jax.distributed``, started from options (the command-line flags are
+:func:`wmrjax.cli.flags.add_distributed_arguments`).
 
 Every process runs the same command with the same options plus its own ``--process-id``
 (or ``WMRJAX_PROCESS_ID``)::
@@ -15,28 +16,23 @@ wins). ``--coordinator auto`` lets JAX detect the cluster (SLURM, Open MPI, TPU 
 nothing is initialised: one process, its local devices.
 
 After :func:`initialize`, ``jax.devices()`` lists the devices of every process, and
-:func:`wmrjax.sharding.ensemble_mesh` spans them all. Only process 0 writes files and
+:func:`wmrjax.runtime.sharding.ensemble_mesh` spans them all. Only process 0 writes files and
 prints results (:func:`is_writer`).
 """
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import os
 from collections.abc import Mapping
 from typing import Any
 
-from wmrjax.cli import integer
-
 __all__ = [
     "ENV",
     "DistributedOptions",
-    "add_arguments",
     "initialize",
     "is_writer",
     "resolve",
-    "resolve_args",
 ]
 
 #: Environment variables read when the option is not on the command line.
@@ -55,25 +51,6 @@ class DistributedOptions:
     @property
     def enabled(self) -> bool:
         return self.coordinator is not None
-
-
-def add_arguments(parser: argparse.ArgumentParser, *, devices: bool = True) -> None:
-    """Add ``--devices`` (unless ``devices=False``), ``--coordinator``, ``--num-processes``
-    and ``--process-id`` to ``parser`` (values checked by :func:`resolve` and
-    :func:`wmrjax.sharding.ensemble_mesh`)."""
-    if devices:
-        parser.add_argument("--devices", type=integer("--devices"), default=None,
-                            help="devices the runs are split over: the first N that JAX "
-                            "sees (every process's, with --coordinator) [all]")
-    parser.add_argument("--coordinator", default=None,
-                        help="HOST:PORT of process 0 for a multi-process (multi-host) run, "
-                        f"or 'auto' to let JAX detect the cluster [${ENV['coordinator']}; "
-                        "none: one process]")
-    parser.add_argument("--num-processes", type=integer("--num-processes"), default=None,
-                        help=f"processes of a multi-process run [${ENV['num_processes']}]")
-    parser.add_argument("--process-id", type=integer("--process-id"), default=None,
-                        help="this process's index, 0 .. num-processes - 1 "
-                        f"[${ENV['process_id']}]")
 
 
 def _env_int(name: str, environ: Mapping[str, str]) -> int | None:
@@ -125,12 +102,6 @@ def resolve(coordinator: str | None = None, num_processes: int | None = None,
         raise ValueError(f"--process-id={process_id} is not allowed; allowed: 0 .. "
                          f"{num_processes - 1} (--num-processes={num_processes})")
     return DistributedOptions(coordinator, num_processes, process_id)
-
-
-def resolve_args(args: Any) -> DistributedOptions:
-    """:func:`resolve` of the options :func:`add_arguments` added to a namespace."""
-    return resolve(getattr(args, "coordinator", None), getattr(args, "num_processes", None),
-                   getattr(args, "process_id", None))
 
 
 def initialize(options: DistributedOptions) -> bool:

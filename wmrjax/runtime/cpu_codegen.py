@@ -25,7 +25,7 @@ the backends are not running yet (a process keeps the flags it started with), an
 this jaxlib knows it: XLA aborts the process on an unknown flag, so each combination is
 tried once in a child process (~1 s) and the answer kept, per jaxlib version, in
 ``~/.cache/wmrjax/xla_cpu_flags.json`` (not kept with ``WMRJAX_CACHE_DIR=off``, see
-:mod:`wmrjax.cache`). ``WMRJAX_CPU_FLAGS=off`` turns it all off.
+:mod:`wmrjax.runtime.cache`). ``WMRJAX_CPU_FLAGS=off`` turns it all off.
 """
 
 from __future__ import annotations
@@ -74,7 +74,7 @@ def _backends_started() -> bool:
 
 
 def _cache_file() -> Path | None:
-    from wmrjax.cache import caching_off
+    from wmrjax.runtime.cache import caching_off
 
     if caching_off():
         return None  # ask every time
@@ -113,7 +113,7 @@ def _supported(flags: list[str]) -> bool:
     if path is None:
         return ok
     try:
-        from wmrjax.io import atomic_write_json
+        from wmrjax.io.atomic import atomic_write_json
 
         path.parent.mkdir(parents=True, exist_ok=True)
         atomic_write_json(path, known)

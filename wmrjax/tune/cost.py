@@ -1,7 +1,7 @@
 """The tuning cost: tracking error, heading error, chattering and effort, per run, and its
 reduction over a batch (mean or CVaR).
 
-Per run (all from :mod:`wmrjax.metrics`, over the whole horizon)::
+Per run (all from :mod:`wmrjax.analysis.metrics`, over the whole horizon)::
 
     track   = RMS |q_d - q|                                  m
     heading = RMS wrap(theta_model - theta)                   rad   (the model's heading)
@@ -14,7 +14,7 @@ Per run (all from :mod:`wmrjax.metrics`, over the whole horizon)::
 The normalisers ``n_*`` are the batch means of each term for the *initial* gains (each
 normalised term starts at 1), so the weights say how much a relative improvement of one
 term is worth against another, whatever the units. A diverged run (see
-:class:`~wmrjax.rollout.DivergenceBound`) costs a finite ``penalty`` with a stopped gradient
+:class:`~wmrjax.sim.rollout.DivergenceBound`) costs a finite ``penalty`` with a stopped gradient
 instead of its (meaningless) terms: it pushes the mean up and never sends NaN into the
 optimiser.
 
@@ -31,7 +31,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from wmrjax import metrics
+from wmrjax.analysis import metrics
 
 __all__ = ["TERMS", "CostWeights", "reduce_batch", "run_cost", "run_terms"]
 
@@ -67,9 +67,9 @@ class CostWeights:
 def run_terms(traj: Any) -> dict[str, Array]:
     """The raw (unnormalised) terms of each run, shape = the batch shape.
 
-    From a recorded trajectory. :func:`wmrjax.rollout.rollout_terms` (and
-    :func:`wmrjax.ensemble.ensemble_terms`, what the tuner differentiates) gives the same
-    terms accumulated inside the loop, without the O(N) record (see :mod:`wmrjax.running`).
+    From a recorded trajectory. :func:`wmrjax.sim.rollout.rollout_terms` (and
+    :func:`wmrjax.montecarlo.ensemble.ensemble_terms`, what the tuner differentiates) gives the same
+    terms accumulated inside the loop, without the O(N) record (see :mod:`wmrjax.sim.running`).
     """
     return {
         "track": metrics.rms_position_error(traj),

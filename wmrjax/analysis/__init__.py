@@ -1,0 +1,3 @@
+"""Analysis of runs: per-run metrics (:mod:`~wmrjax.analysis.metrics`), statistics over an
+ensemble (:mod:`~wmrjax.analysis.statistics`) and the paper's claims checked
+(:mod:`~wmrjax.analysis.claims`)."""
