@@ -16,6 +16,7 @@ from wmrjax.fuzzy import (  # noqa: E402
     DOCUMENTED_DEVIATION,
     FuzzyVariable,
     MamdaniEngine,
+    _smooth,
     paper_engine,
     trapezoid,
     triangle,
@@ -202,7 +203,7 @@ def test_unrolled_and_stacked_forms_agree(kw):
 
     e = paper_engine(**kw)
     s, d = S[::4, ::4].ravel(), D[::4, ::4].ravel()
-    unrolled = jax.jit(lambda a, b, t: e._smooth_unrolled([a, b], t))
+    unrolled = jax.jit(lambda a, b, t: _smooth.smooth_unrolled(e, [a, b], t))
     stacked = jax.jit(lambda a, b, t: stacked_output(e, [a, b], SmoothOps(t, a.dtype)))
     for tau in [0.2, 0.05, 1e-3]:
         dev = jnp.max(jnp.abs(unrolled(s, d, tau) - stacked(s, d, tau)))
@@ -251,7 +252,7 @@ def test_stacked_form_with_three_inputs_and_missing_rules(and_op):
     rules = rng.integers(0, len(out.sets), size=(3, 4, 2))
     rules[rng.random(rules.shape) < 0.25] = -1
     e = MamdaniEngine((x1, x2, x3), out, rules, and_op=and_op)
-    assert e._smooth_has_closed_form()
+    assert _smooth.has_smooth_closed_form(e)
     pts = [jnp.asarray(rng.uniform(lo - 0.5, hi + 0.5, 300))
            for lo, hi in ((-2, 2), (0, 10), (-1, 1))]
     exact = jax.jit(lambda *x: stacked_output(e, list(x), EXACT))(*pts)
@@ -263,7 +264,7 @@ def test_stacked_form_with_three_inputs_and_missing_rules(and_op):
     assert 100 < fires.sum() < 300
     for tau in (0.2, 0.02):
         st = jax.jit(lambda *x, t=tau: stacked_output(e, list(x), SmoothOps(t, x[0].dtype)))
-        un = jax.jit(lambda *x, t=tau: e._smooth_unrolled(list(x), jnp.asarray(t)))
+        un = jax.jit(lambda *x, t=tau: _smooth.smooth_unrolled(e, list(x), jnp.asarray(t)))
         np.testing.assert_allclose(np.asarray(st(*pts))[fires], np.asarray(un(*pts))[fires],
                                    rtol=0, atol=1e-13)
 
@@ -305,13 +306,12 @@ def test_complex_step_partials_equal_the_stacked_forward_mode(kw):
     autodiff of the stacked form (an independent formulation) gives the same numbers, on
     a grid with every breakpoint, outside the universe, and at several temperatures."""
     from wmrjax.fuzzy._stacked import stacked_output
-    from wmrjax.fuzzy.engine import _partials_fn
     from wmrjax.fuzzy.ops import SmoothOps
 
     e = paper_engine(**kw)
-    assert e._smooth_has_closed_form()
+    assert _smooth.has_smooth_closed_form(e)
     s, d = S[::3, ::3].ravel(), D[::3, ::3].ravel()
-    cs = jax.jit(lambda t, a, b: _partials_fn(e, 64, False)(t, a, b)[1:])
+    cs = jax.jit(lambda t, a, b: _smooth.partials_fn(e, 64, False)(t, a, b)[1:])
 
     @jax.jit
     def stacked(t, a, b):

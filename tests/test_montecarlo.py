@@ -16,8 +16,9 @@ import pytest
 
 import wmrjax as W
 from tuning import montecarlo as mc
-from tuning.progress import Progress
+from wmrjax import montecarlo as M
 from wmrjax.analysis.metrics import METRIC_DOCS, summarise
+from wmrjax.analysis.statistics import STAT_NAMES, stats_over_runs
 from wmrjax.controllers import FLGains, SMCGains
 from wmrjax.montecarlo.ensemble import run_one
 from wmrjax.uncertainty.scenarios import get_scenario
@@ -39,39 +40,38 @@ def _same(a: dict, b: dict) -> None:
 
 
 # ------------------------------------------------------------------------ progress
-def test_progress_is_quiet_off_a_tty_but_prints_a_final_line(monkeypatch):
-    monkeypatch.delenv("WMRJAX_NO_PROGRESS", raising=False)
-    buf = io.StringIO()  # not a TTY
-    bar = Progress(10, "fl", stream=buf)
-    for _ in range(10):
-        bar.update(1, diverged=0)
-    assert buf.getvalue() == ""
-    bar.close()
-    bar.close()  # idempotent
-    lines = buf.getvalue().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("fl: 10/10 done in")
-    assert "diverged=0" in lines[0]
-
-
 class _FakeTTY(io.StringIO):
     def isatty(self) -> bool:
         return True
 
 
-def test_progress_redraws_on_a_tty_unless_disabled(monkeypatch):
+def test_progress_bar_is_quiet_off_a_tty(monkeypatch):
+    monkeypatch.delenv("WMRJAX_NO_PROGRESS", raising=False)
+    buf = io.StringIO()  # not a TTY
+    monkeypatch.setattr(sys, "stderr", buf)
+    with M.progress_bar(10, "fl") as bar:
+        for _ in range(10):
+            bar.set_postfix(diverged=0, refresh=False)
+            bar.update(1)
+    assert buf.getvalue() == ""
+
+
+def test_progress_bar_draws_on_a_tty_unless_disabled(monkeypatch):
     monkeypatch.delenv("WMRJAX_NO_PROGRESS", raising=False)
     tty = _FakeTTY()
-    with Progress(4, "smc", stream=tty, min_interval=0.0) as bar:
-        bar.update(2, loss=0.5)
+    monkeypatch.setattr(sys, "stderr", tty)
+    with M.progress_bar(4, "smc") as bar:
+        bar.update(2)
+        bar.set_postfix(diverged=1)
         bar.update(2)
     text = tty.getvalue()
-    assert "\r" in text and "50%" in text and "loss=0.5" in text
-    assert text.endswith("\n") and "4/4 done" in text
+    assert "\r" in text and "smc" in text and "4/4" in text and "diverged=1" in text
     monkeypatch.setenv("WMRJAX_NO_PROGRESS", "1")
     tty = _FakeTTY()
-    with Progress(4, "smc", stream=tty, min_interval=0.0) as bar:
+    monkeypatch.setattr(sys, "stderr", tty)
+    with M.progress_bar(4, "smc") as bar:
         bar.update(4)
-    assert "\r" not in tty.getvalue() and tty.getvalue().count("\n") == 1
+    assert tty.getvalue() == ""
 
 
 # ---------------------------------------------------------------------- statistics
@@ -80,7 +80,7 @@ def test_statistics_leave_out_diverged_runs():
     metrics = {k: np.concatenate([good, [1e30, np.nan]]) for k in METRIC_DOCS}
     metrics["diverged"] = np.array([False] * 4 + [True, True])
     metrics["diverged_at"] = np.array([np.inf] * 4 + [0.25, 0.5])
-    s = mc.stats_over_runs(metrics)
+    s = stats_over_runs(metrics)
     assert (s["n_runs"], s["n_diverged"], s["n_used"]) == (6, 2, 4)
     assert s["diverged_runs"] == [4, 5] and s["first_divergence_s"] == 0.25
     st = s["stats"]["rms_pos"]
@@ -89,8 +89,8 @@ def test_statistics_leave_out_diverged_runs():
     assert "diverged" not in s["stats"] and "diverged_at" not in s["stats"]
     # every run diverged: no statistics (None, valid JSON), the count still there
     metrics["diverged"][:] = True
-    s = mc.stats_over_runs(metrics)
-    assert s["n_diverged"] == 6 and s["stats"]["rms_pos"] == dict.fromkeys(mc.STAT_NAMES)
+    s = stats_over_runs(metrics)
+    assert s["n_diverged"] == 6 and s["stats"]["rms_pos"] == dict.fromkeys(STAT_NAMES)
     json.dumps(s, allow_nan=False)
 
 
@@ -98,9 +98,9 @@ def test_statistics_leave_out_diverged_runs():
 def test_ensemble_equals_a_python_loop_over_the_same_keys():
     controller = W.get_controller("fl")
     gains = controller.default_gains()
-    keys = mc.make_keys(3, 4)
-    res = mc.ensemble_metrics(controller, gains, PAPER, keys, PARAMS, REF, t_final=T_SHORT,
-                              dt=1e-3, settle_time=SETTLE_SHORT, chunk=4)
+    keys = M.make_keys(3, 4)
+    res = M.ensemble_metrics(controller, gains, PAPER, keys, PARAMS, REF, t_final=T_SHORT,
+                             dt=1e-3, settle_time=SETTLE_SHORT, chunk=4)
     assert res.n_runs == 4 and res.n_samples == 2000 and res.steps == 8000
     for i, key in enumerate(keys):
         traj = run_one(controller, gains, PAPER, key, PARAMS, REF, t_final=T_SHORT, dt=1e-3)
@@ -116,8 +116,8 @@ def test_ensemble_equals_a_python_loop_over_the_same_keys():
 def smc_chunks():
     controller = W.get_controller("smc", switch="sign")
     gains = controller.default_gains()
-    keys = mc.make_keys(0, 7)
-    run = lambda chunk: mc.ensemble_metrics(  # noqa: E731
+    keys = M.make_keys(0, 7)
+    run = lambda chunk: M.ensemble_metrics(  # noqa: E731
         controller, gains, PAPER, keys, PARAMS, REF, t_final=T_SHORT, dt=1e-3,
         settle_time=SETTLE_SHORT, chunk=chunk)
     return controller, gains, {3: run(3), 8: run(8), "again": run(3)}
@@ -135,28 +135,28 @@ def test_same_seed_gives_a_bit_identical_summary(smc_chunks):
     controller, gains, r = smc_chunks
     entries = {"smc": (controller, gains, "default")}
     config = {"seed": 0, "n": 7}
-    a = json.dumps(mc.build_summary(config, {"smc": r[3]}, entries), allow_nan=False)
-    b = json.dumps(mc.build_summary(config, {"smc": r["again"]}, entries), allow_nan=False)
-    c = json.dumps(mc.build_summary(config, {"smc": r[8]}, entries), allow_nan=False)
+    a = json.dumps(M.build_summary(config, {"smc": r[3]}, entries), allow_nan=False)
+    b = json.dumps(M.build_summary(config, {"smc": r["again"]}, entries), allow_nan=False)
+    c = json.dumps(M.build_summary(config, {"smc": r[8]}, entries), allow_nan=False)
     assert a == b == c
-    assert mc.runs_csv({"smc": r[3]}) == mc.runs_csv({"smc": r["again"]})
-    other = mc.ensemble_metrics(controller, gains, PAPER, mc.make_keys(1, 7), PARAMS, REF,
-                                t_final=T_SHORT, dt=1e-3, settle_time=SETTLE_SHORT, chunk=3)
-    assert json.dumps(mc.build_summary(config, {"smc": other}, entries)) != a
+    assert M.runs_csv({"smc": r[3]}) == M.runs_csv({"smc": r["again"]})
+    other = M.ensemble_metrics(controller, gains, PAPER, M.make_keys(1, 7), PARAMS, REF,
+                               t_final=T_SHORT, dt=1e-3, settle_time=SETTLE_SHORT, chunk=3)
+    assert json.dumps(M.build_summary(config, {"smc": other}, entries)) != a
 
 
 def test_diverging_runs_are_counted_and_statistics_stay_finite():
     # FL with a derivative gain at the edge of the 1 kHz loop's stability: whether a run
     # diverges depends on its plant (±20 %) and noise.
-    keys = mc.make_keys(0, 8)
+    keys = M.make_keys(0, 8)
     fl = W.get_controller("fl")
-    res = mc.ensemble_metrics(fl, FLGains(kp=25.0, kd=1800.0), PAPER, keys, PARAMS, REF,
-                              t_final=1.0, dt=1e-3, settle_time=0.5, chunk=8)
+    res = M.ensemble_metrics(fl, FLGains(kp=25.0, kd=1800.0), PAPER, keys, PARAMS, REF,
+                             t_final=1.0, dt=1e-3, settle_time=0.5, chunk=8)
     div = res.metrics["diverged"]
     assert 0 < div.sum() < div.size
     assert np.all(np.isfinite(res.metrics["diverged_at"][div]))
     assert np.all(np.isinf(res.metrics["diverged_at"][~div]))
-    summ = mc.stats_over_runs(res.metrics)
+    summ = stats_over_runs(res.metrics)
     assert summ["n_diverged"] == int(div.sum())
     assert summ["diverged_runs"] == [int(i) for i in np.flatnonzero(div)]
     for key, st in summ["stats"].items():
@@ -164,13 +164,13 @@ def test_diverging_runs_are_counted_and_statistics_stay_finite():
         assert st["worst"] == pytest.approx(float(np.max(res.metrics[key][~div])))
     # a gigantic reaching gain: every run leaves the torque bound at once
     smc = W.get_controller("smc")
-    res = mc.ensemble_metrics(smc, SMCGains(rho=1e6), PAPER, keys, PARAMS, REF, t_final=1.0,
-                              dt=1e-3, settle_time=0.5, chunk=8)
-    summ = mc.stats_over_runs(res.metrics)
+    res = M.ensemble_metrics(smc, SMCGains(rho=1e6), PAPER, keys, PARAMS, REF, t_final=1.0,
+                             dt=1e-3, settle_time=0.5, chunk=8)
+    summ = stats_over_runs(res.metrics)
     assert summ["n_diverged"] == 8 and summ["first_divergence_s"] == 0.0
     assert summ["stats"]["rms_pos"]["median"] is None
     json.dumps(summ, allow_nan=False)
-    table = mc.format_table("smc", summ)
+    table = M.format_table("smc", summ)
     assert "8 diverged" in table and "statistics over the 0 non-diverged runs" in table
 
 
@@ -211,6 +211,8 @@ def _bad_cases(tmp: Path) -> list[tuple[list[str], list[str]]]:
         (["--dt", "0", *out], ["dt=0", "> 0"]),
         (["--t-final", "nan", *out], ["--t-final", "finite"]),
         (["--settle-time", "40", *out], ["--settle-time=40", "< --t-final"]),
+        (["--control-period", "0.25", "--t-final", "1", "--settle-time", "0.5", *out],
+         ["--scenario", "disturbance_cutoff=2.0", "Nyquist"]),
         (["--switch", "bang", *out], ["--switch", "'bang'", "sign"]),
         (["--engine", "quantum", *out], ["--engine", "'quantum'", "exact"]),
         (["--out", str(full)], ["--out", "not empty", "--overwrite"]),
@@ -225,7 +227,7 @@ def test_cli_bad_options_exit_2_with_one_line_before_compiling(tmp_path, capsys,
         raise AssertionError("validation passed a bad option and started the ensemble")
 
     monkeypatch.setattr(mc, "run_setup", no_run)
-    monkeypatch.setattr(mc, "ensemble_metrics", no_run)
+    monkeypatch.setattr(mc, "evaluate", no_run)
     for argv, fragments in _bad_cases(tmp_path):
         capsys.readouterr()
         rc = mc.cli(argv)
@@ -259,10 +261,11 @@ def test_cli_smoke_run_writes_summary_csv_and_figures(tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     entry = summary["controllers"]["fl"]
     assert entry["n_runs"] == 3 and entry["n_diverged"] == 0
-    assert set(entry["stats"]["rms_pos"]) == set(mc.STAT_NAMES)
+    assert set(entry["stats"]["rms_pos"]) == set(STAT_NAMES)
     tp = summary["throughput"]["fl"]
-    # As a program on a CPU it takes one device per core (wmrjax.runtime.sharding.cpu_device_per_core),
-    # and the chunk of 2 is rounded up to a multiple of the device count.
+    # As a program on a CPU it takes one device per core
+    # (wmrjax.runtime.sharding.cpu_device_per_core), and the chunk of 2 is rounded up to a
+    # multiple of the device count.
     assert tp["devices"] == len(os.sched_getaffinity(0))
     assert tp["steps"] == 3 * 1000 and tp["steps_per_s"] > 0
     assert tp["chunk"] == -(-2 // tp["devices"]) * tp["devices"]

@@ -14,20 +14,22 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tuning.optimise import Tuner, build_parser, make_config
+from tuning.optimise import build_parser, config_from_args
+from wmrjax.tune import TuneConfig, Tuner
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def _config(*argv):
-    return make_config(build_parser().parse_args(list(argv)))
+    """The TuneConfig the command line gives (what the program runs)."""
+    return config_from_args(build_parser().parse_args(list(argv)))
 
 
 @pytest.mark.parametrize("ctrl,mode", [("smc", "reverse"), ("fsmc", "forward"),
                                        ("fl", "reverse")])
 def test_training_gradient_matches_finite_differences(ctrl, mode):
-    c = _config("--ctrl", ctrl, "--horizon", "0.5", "--batch", "2", "--heldout", "2",
-                "--grad-mode", mode, "--control-period", "0.002", "--x64")
+    c = TuneConfig(ctrl=ctrl, horizon=0.5, batch=2, heldout=2, grad_mode=mode,
+                   control_period=0.002, dtype="float64")
     tuner = Tuner(c)
     norms = {"track": 1e-3, "heading": 1e-2, "chatter": 10.0, "effort": 0.5}
     keys = tuner.batch_keys(3)
@@ -81,9 +83,9 @@ def test_kill_and_resume_reaches_the_same_gains(tmp_path):
     rng = random.Random(0)
     kills, resumed_from = 0, []
     for attempt in range(40):
-        ck = out / "checkpoint.pkl"
+        ck = out / "checkpoint.npz"
         if ck.exists():
-            resumed_from.append(load_checkpoint(ck)["iteration"])
+            resumed_from.append(load_checkpoint(ck)[0]["iteration"])
         flag = ["--resume"] if ck.exists() else []
         p = subprocess.Popen([sys.executable, "-m", "tuning.optimise", *KILL_ARGS, "--out",
                               str(out), *flag], cwd=ROOT, env=env, stdout=subprocess.PIPE,
@@ -96,7 +98,7 @@ def test_kill_and_resume_reaches_the_same_gains(tmp_path):
             while p.poll() is None and time.time() < deadline:
                 time.sleep(0.1)
                 try:
-                    if load_checkpoint(ck)["iteration"] > start_iter:
+                    if load_checkpoint(ck)[0]["iteration"] > start_iter:
                         break
                 except ValueError:
                     pass  # not written yet
@@ -131,7 +133,7 @@ def test_corrupted_checkpoint_is_reported(tmp_path):
     out = tmp_path / "run"
     assert _run(out).returncode == 0
     good = (out / "gains.json").read_bytes()
-    ck = out / "checkpoint.pkl"
+    ck = out / "checkpoint.npz"
     ck.write_bytes(ck.read_bytes()[:-100])
     r = _run(out, "--resume")
     assert r.returncode == 2 and "truncated or corrupted" in r.stderr
@@ -203,7 +205,7 @@ def test_sigint_stops_cleanly_after_saving(tmp_path):
     while time.time() < deadline and p.poll() is None:
         time.sleep(0.1)
         try:
-            if load_checkpoint(out / "checkpoint.pkl")["iteration"] > 0:
+            if load_checkpoint(out / "checkpoint.npz")[0]["iteration"] > 0:
                 break
         except ValueError:
             pass
@@ -213,7 +215,7 @@ def test_sigint_stops_cleanly_after_saving(tmp_path):
         pytest.skip("run finished before SIGINT")
     assert p.returncode == 130, err
     assert "--resume" in err
-    state = load_checkpoint(out / "checkpoint.pkl")
+    state, _ = load_checkpoint(out / "checkpoint.npz")
     assert state["iteration"] >= 1
     assert not (out / "gains.json").exists()
 
@@ -222,24 +224,25 @@ def test_random_search_keeps_its_incumbent_on_common_keys(tmp_path):
     """Random search: each generation's winner is chosen among the incumbent and the new
     candidates on the *same* keys, and ``best_cost`` is the winner's cost on that batch
     (recomputed here independently)."""
-    import numpy as np
+    from tqdm import tqdm
 
-    from tuning.optimise import _Quiet, run_blackbox
+    from wmrjax.tune.run import _blackbox, _State
 
-    c = _config("--ctrl", "fl", "--method", "random", "--horizon", "0.2", "--batch", "2",
-                "--popsize", "3", "--budget", "16", "--heldout", "2", "--eval-every", "99")
+    c = TuneConfig(ctrl="fl", method="random", horizon=0.2, batch=2, popsize=3, budget=16,
+                   heldout=2, eval_every=99, dtype="float64")
     tu = Tuner(c)
     norms = tu.norms()
-    state = {"config": c, "iteration": 0, "rollouts": 0, "history": [], "heldout_curve": [],
-             "z": dict(tu.z0), "norms": norms, "wall_s": 0.0}
+    state = _State(record={"iteration": 0, "rollouts": 0, "history": [], "heldout_curve": [],
+                           "norms": norms, "wall_s": 0.0},
+                   z={k: np.asarray(v) for k, v in tu.z0.items()})
     for it in range(2):
-        before = {k: np.asarray(v) for k, v in state["z"].items()}
-        tu.config["budget"] = 8 * (it + 1)  # one more generation of (3 + 1) x 2 rollouts
-        state = run_blackbox(tu, state, tmp_path, _Quiet())
-        z = {k: np.asarray(v)[None] for k, v in state["z"].items()}
+        before = {k: np.asarray(v) for k, v in state.z.items()}
+        tu.config = c.replace(budget=8 * (it + 1))  # one more generation of (3 + 1) x 2
+        _blackbox(tu, state, lambda s: None, tqdm(disable=True))
+        z = {k: np.asarray(v)[None] for k, v in state.z.items()}
         again = float(np.asarray(tu.population_cost(z, tu.batch_keys(it), norms))[0])
-        assert state["best_cost"] == pytest.approx(again, rel=1e-9)
+        assert state.record["best_cost"] == pytest.approx(again, rel=1e-9)
         z_prev = {k: v[None] for k, v in before.items()}
         prev = float(np.asarray(tu.population_cost(z_prev, tu.batch_keys(it), norms))[0])
-        assert state["best_cost"] <= prev + 1e-12  # the incumbent can only be beaten
-    assert state["rollouts"] == 2 * 4 * 2  # (popsize + incumbent) x batch, 2 generations
+        assert state.record["best_cost"] <= prev + 1e-12  # the incumbent can only be beaten
+    assert state.record["rollouts"] == 2 * 4 * 2  # (popsize + incumbent) x batch, 2 gens

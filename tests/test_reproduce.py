@@ -1,6 +1,7 @@
 """The paper reproduced: the claims table on a reduced ensemble (its verdicts must agree
-with the full ``python -m tuning.reproduce`` run), the degradation of FL under the
-``paper`` scenario, the claim logic itself, and the command line's errors."""
+with the full ``python -m tuning.reproduce`` run), the representative runs, the records
+written from it, the degradation of FL under the ``paper`` scenario, the claim logic
+itself, and the command line's errors."""
 
 from __future__ import annotations
 
@@ -11,9 +12,11 @@ import pytest
 
 import wmrjax as W
 from tuning import reproduce as rp
-from tuning.montecarlo import ensemble_metrics, stats_over_runs
 from wmrjax.analysis import claims as cl
-from wmrjax.analysis.metrics import METRIC_DOCS
+from wmrjax.analysis import reproduction as R
+from wmrjax.analysis.metrics import METRIC_DOCS, summarise
+from wmrjax.analysis.statistics import stats_over_runs
+from wmrjax.montecarlo import ensemble_metrics
 from wmrjax.uncertainty.scenarios import get_scenario
 
 #: Runs per controller of the reduced 'paper' ensemble (the full run has 200).
@@ -34,11 +37,11 @@ SAMPLE_SENSITIVE = {"C6"}
 
 @pytest.fixture(scope="module")
 def reduced():
-    return rp.run_reproduction(N_REDUCED, seed=0, chunk=N_REDUCED, progress=False)
+    return R.reproduce(N_REDUCED, seed=0, chunk=N_REDUCED, progress=False)
 
 
 def test_claims_table_on_a_reduced_ensemble_agrees_with_the_full_run(reduced):
-    claims = reduced["claims"]
+    claims = reduced.claims
     assert [c["id"] for c in claims] == [f"C{i}" for i in range(1, 8)]
     for c in claims:
         assert c["criterion"] == cl.CRITERIA[c["id"]][2] and c["claim"] and c["where"]
@@ -55,19 +58,19 @@ def test_claims_table_on_a_reduced_ensemble_agrees_with_the_full_run(reduced):
     c6 = next(c for c in claims if c["id"] == "C6")
     assert c6["parts"]["a_spread"] and c6["parts"]["c_chattering"], c6
     # every ensemble used the same keys and nothing diverged with the default gains
-    for c in rp.CONTROLLERS:
-        assert reduced["paper"][c].n_runs == N_REDUCED
-        assert not reduced["paper"][c].metrics["diverged"].any()
+    for c in R.CONTROLLERS:
+        assert reduced.paper[c].n_runs == N_REDUCED
+        assert not reduced.paper[c].metrics["diverged"].any()
 
 
 def test_fl_degrades_under_the_paper_scenario(reduced):
     """The 'paper' scenario widens FL's error distribution: measured on both scenarios with
     the same keys (the nominal ensemble is deterministic, so its spread is ~0)."""
-    fl, gains, _ = reduced["entries"]["fl"]
-    nominal = ensemble_metrics(fl, gains, get_scenario("nominal"), reduced["keys"],
-                               W.RobotParams(), reduced["reference"], t_final=rp.T_FINAL,
-                               dt=rp.DT, settle_time=rp.SETTLE, chunk=N_REDUCED).metrics
-    paper = reduced["paper"]["fl"].metrics
+    fl, gains, _ = reduced.entries["fl"]
+    nominal = ensemble_metrics(fl, gains, get_scenario("nominal"), reduced.keys,
+                               W.RobotParams(), reduced.reference, t_final=R.T_FINAL,
+                               dt=R.DT, settle_time=R.SETTLE, chunk=N_REDUCED).metrics
+    paper = reduced.paper["fl"].metrics
     key = "rms_pos_settled"
     nom, pap = np.asarray(nominal[key]), np.asarray(paper[key])
     width = lambda v: np.percentile(v, 95) - np.percentile(v, 5)  # noqa: E731
@@ -77,12 +80,61 @@ def test_fl_degrades_under_the_paper_scenario(reduced):
     assert stats_over_runs(paper)["stats"][key]["p95"] > 1e-4  # > 0.1 mm, vs ~0.2 um
 
 
+def test_representative_runs_are_the_ensembles_median_runs_re_simulated(reduced):
+    """The representative run of each controller is its median ``paper`` run, and its
+    re-simulated trajectory gives that run's metrics (the same key, one run at a time)."""
+    assert reduced.representative_trajectories is not None
+    for c in R.CONTROLLERS:
+        i = reduced.representative[c]
+        assert i == R.representative_index(reduced.paper[c].metrics)
+        got = summarise(reduced.representative_trajectories[c], R.SETTLE)
+        for k in ("rms_pos", "rms_pos_settled", "rms_torque_R", "chattering_index"):
+            np.testing.assert_allclose(np.asarray(got[k]), reduced.paper[c].metrics[k][i],
+                                       rtol=1e-9, err_msg=f"{c} run {i}, {k}")
+
+
+def test_the_records_of_a_reproduction(reduced):
+    summary = reduced.summary()
+    assert summary["format"] == "wmrjax-reproduce/1"
+    assert list(summary)[:5] == ["format", "config", "statistics", "metric_docs",
+                                 "controllers"]
+    assert summary["config"]["n"] == N_REDUCED and summary["config"]["dtype"] == "float64"
+    assert "ablations" not in summary and reduced.ablations is None
+    for c in R.CONTROLLERS:
+        assert summary["controllers"][c]["n_runs"] == N_REDUCED
+        assert summary["representative_runs"][c]["index"] == reduced.representative[c]
+        assert isinstance(summary["nominal"][c]["diverged"], bool)
+    json.dumps(summary, allow_nan=False)
+    record = reduced.claims_record()
+    assert record["format"] == "wmrjax-claims/1" and record["verdicts"] == reduced.verdicts()
+    json.dumps(record, allow_nan=False)
+    md = reduced.claims_markdown()
+    assert md.startswith("# Claims of Keighobadi") and "40 s at 1 kHz, float64" in md
+    with pytest.raises(ValueError, match="ablations"):
+        reduced.ablation_markdown()
+    rows = reduced.runs_csv().splitlines()
+    assert len(rows) == 1 + 3 + 3 * N_REDUCED
+    assert rows[1].startswith("nominal_fl,0,") and rows[4].startswith("paper_fl,0,")
+
+
+@pytest.mark.parametrize("kwargs, fragment", [
+    ({"n": 0}, "n=0"), ({"seed": -1}, "seed=-1"), ({"chunk": 0}, "chunk=0"),
+    ({"settle_time": 50.0}, "settle_time=50.0"), ({"dt": 0.0}, "dt=0.0"),
+    ({"ablation_runs": 0}, "ablation_runs=0"),
+])
+def test_reproduce_refuses_bad_arguments_before_running(kwargs, fragment, monkeypatch):
+    monkeypatch.setattr(R, "evaluate", lambda *a, **k: pytest.fail("ran"))
+    monkeypatch.setattr(R, "single_run", lambda *a, **k: pytest.fail("ran"))
+    with pytest.raises(ValueError, match=fragment.replace(".", r"\.")):
+        R.reproduce(**{"n": 4, **kwargs})
+
+
 def test_representative_run_is_the_median_of_the_non_diverged_runs():
     m = {"rms_pos": np.array([5.0, 1.0, 9.0, 3.0, 100.0, 2.0]),
          "diverged": np.array([False, False, False, False, True, False])}
-    assert rp.representative_index(m) == 3  # sorted ok values 1, 2, 3, 5, 9 -> 3
+    assert R.representative_index(m) == 3  # sorted ok values 1, 2, 3, 5, 9 -> 3
     m["diverged"][:] = True
-    assert rp.representative_index(m) in range(6)
+    assert R.representative_index(m) in range(6)
 
 
 def _metrics(n: int, **values: float) -> dict[str, np.ndarray]:
@@ -143,7 +195,7 @@ def test_claim_logic_on_synthetic_numbers():
     ([], ["--out", "required"]),
 ])
 def test_reproduce_cli_bad_options(argv, fragments, tmp_path, capsys, monkeypatch):
-    monkeypatch.setattr(rp, "run_reproduction", lambda *a, **k: pytest.fail("ran"))
+    monkeypatch.setattr(rp, "reproduce", lambda *a, **k: pytest.fail("ran"))
     rc = rp.cli([*argv, "--out", str(tmp_path / "o")] if argv else argv)
     err = capsys.readouterr().err
     assert rc == 2 and err.count("\n") == 1 and "tuning.reproduce: error:" in err
@@ -152,7 +204,7 @@ def test_reproduce_cli_bad_options(argv, fragments, tmp_path, capsys, monkeypatc
 
 
 def test_reproduce_cli_refuses_a_non_empty_out(tmp_path, capsys, monkeypatch):
-    monkeypatch.setattr(rp, "run_reproduction", lambda *a, **k: pytest.fail("ran"))
+    monkeypatch.setattr(rp, "reproduce", lambda *a, **k: pytest.fail("ran"))
     (tmp_path / "keep.txt").write_text("x")
     assert rp.cli(["--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err

@@ -9,7 +9,7 @@ import pytest
 
 import wmrjax as W
 from wmrjax.controllers import FeedbackLinearization, FLGains
-from wmrjax.sim.rollout import _rollout
+from wmrjax.sim.rollout import compiled_loops
 
 P = W.RobotParams()
 REF = W.paper_reference(P)
@@ -95,11 +95,11 @@ def test_vmap_equals_loop():
 def test_new_gain_values_do_not_recompile():
     kw = dict(t_final=0.1, dt=1e-3, state0=S0)
     W.rollout(FL, FLGains(kp=jnp.array([1.0, 2.0]), kd=jnp.array([3.0, 4.0])), P, REF, **kw)
-    before = _rollout._cache_size()
+    before = compiled_loops()
     for k in (5.0, 7.0, 11.0):
         W.rollout(FL, FLGains(kp=jnp.array([k, k]), kd=jnp.array([k, 1.0])),
                   P.replace(M=k), REF, **kw)
-    assert _rollout._cache_size() == before
+    assert compiled_loops() == before
 
 
 def test_default_state_starts_on_the_reference():

@@ -10,10 +10,11 @@ import pytest
 
 import wmrjax as W
 from wmrjax.controllers import get_controller
-from wmrjax.montecarlo.ensemble import ensemble_rollout, ensemble_terms
+from wmrjax.montecarlo.ensemble import ensemble_rollout, ensemble_terms, run_one_terms
 from wmrjax.sim import running
 from wmrjax.sim.rollout import DivergenceBound, rollout, rollout_terms
 from wmrjax.tune.cost import TERMS, run_terms
+from wmrjax.uncertainty import Drawn, Streamed
 from wmrjax.uncertainty.scenarios import get_scenario
 
 P = W.RobotParams()
@@ -31,19 +32,17 @@ def _close(a, b, rtol=1e-12):
 @pytest.mark.parametrize("name", ["fl", "smc", "fsmc"])
 def test_terms_equal_the_recorded_ones_on_the_paper_scenario(name):
     """Randomised plants, disturbances and noise; checkpointed too (same loop in segments).
-    On the same input arrays the terms agree to 1e-12 (``ensemble_terms`` by default is
-    exactly that). With ``stream=True`` it makes the inputs in the loop (wmrjax.uncertainty.streams):
+    On the same input arrays (``inputs=Drawn()``, the default) the terms agree to 1e-12.
+    With ``inputs=Streamed()`` the inputs are made in the loop (wmrjax.uncertainty.streams):
     the noise bit for bit, the disturbance to ~1e-12 (it is filtered in other blocks),
     which the sign law's switching amplifies to ~1e-11, hence 1e-9 there."""
-    from wmrjax.montecarlo.ensemble import _run
-
     c = get_controller(name)
     g = c.default_gains()
     sc = get_scenario("paper")
     tr = ensemble_rollout(c, g, sc, KEYS, P, REF, **KW)
     for every in (None, 50):
-        same_inputs = jax.vmap(lambda k, every=every: _run(
-            rollout_terms, c, g, sc, k, P, REF, checkpoint_every=every, **KW))(KEYS)
+        same_inputs = jax.vmap(lambda k, every=every: run_one_terms(
+            c, g, sc, k, P, REF, checkpoint_every=every, inputs=Drawn(), **KW))(KEYS)
         _close(run_terms(tr), same_inputs.terms)
         np.testing.assert_array_equal(same_inputs.diverged, tr.diverged)
         np.testing.assert_allclose(same_inputs.final_state, tr.final_state, rtol=1e-12,
@@ -51,7 +50,8 @@ def test_terms_equal_the_recorded_ones_on_the_paper_scenario(name):
         assert set(same_inputs.terms) == set(TERMS)
         _close(same_inputs.terms, ensemble_terms(c, g, sc, KEYS, P, REF,
                                                  checkpoint_every=every, **KW).terms, rtol=0)
-        rt = ensemble_terms(c, g, sc, KEYS, P, REF, checkpoint_every=every, stream=True, **KW)
+        rt = ensemble_terms(c, g, sc, KEYS, P, REF, checkpoint_every=every,
+                            inputs=Streamed(), **KW)
         _close(run_terms(tr), rt.terms, rtol=1e-9)
         np.testing.assert_array_equal(rt.diverged, tr.diverged)
 
@@ -68,6 +68,22 @@ def test_terms_of_a_diverged_run_equal_the_recorded_ones():
     assert bool(tr.diverged) and bool(rt.diverged)
     assert float(rt.diverged_at) == float(tr.diverged_at)
     _close(run_terms(tr), rt.terms)
+
+
+def test_recorded_terms_equal_the_per_run_metrics():
+    """The cost's terms, defined once in wmrjax.sim.running, are the metrics module's RMS
+    position / model-heading error, chattering index and mean RMS torque of the record."""
+    from wmrjax.analysis import metrics
+
+    c = get_controller("smc")
+    tr = ensemble_rollout(c, c.default_gains(), get_scenario("paper"), KEYS, P, REF, **KW)
+    want = {"track": metrics.rms_position_error(tr),
+            "heading": metrics.rms_heading_error(tr, heading="model"),
+            "chatter": metrics.chattering_index(tr),
+            "effort": jnp.mean(metrics.rms_torque(tr), -1)}
+    _close(run_terms(tr), want)
+    with pytest.raises(ValueError, match="N >= 2"):
+        run_terms(tr.replace(t=tr.t[..., :1]))
 
 
 def test_gradient_through_the_terms_equals_the_recorded_gradient():

@@ -167,7 +167,7 @@ import json, sys
 import numpy as np
 import jax
 import wmrjax as W
-from tuning import montecarlo as mc
+from wmrjax import montecarlo as mc
 from wmrjax.uncertainty.scenarios import get_scenario
 
 ctrl = W.get_controller("fl")
@@ -308,30 +308,33 @@ TUNER_ARGS = ["--ctrl", "fl", "--horizon", "0.5", "--batch", "6", "--heldout", "
               "--x64"]
 
 TUNER = """
-import json, sys, tempfile
-from pathlib import Path
+import json, sys
 import numpy as np
-from tuning.optimise import Tuner, _Quiet, build_parser, make_config, run_adam
+from tqdm import tqdm
+from tuning.optimise import build_parser, config_from_args
+from wmrjax.tune import Tuner
+from wmrjax.tune.run import _adam, _State
 
 def run(devices):
-    c = make_config(build_parser().parse_args(%(args)r))
-    tu = Tuner(c, devices=devices)
+    c = config_from_args(build_parser().parse_args(%(args)r)).replace(devices=devices)
+    tu = Tuner(c)
     norms = tu.norms()
-    state = {"config": c, "iteration": 0, "rollouts": 0, "history": [], "heldout_curve": [],
-             "z": dict(tu.z0), "opt_state": None, "norms": norms, "wall_s": 0.0,
-             "heldout_before": tu.heldout_report(tu.z0, norms)}
-    with tempfile.TemporaryDirectory() as d:
-        state = run_adam(tu, state, Path(d), _Quiet())
+    state = _State(record={"iteration": 0, "rollouts": 0, "history": [], "heldout_curve": [],
+                           "norms": norms, "wall_s": 0.0,
+                           "heldout_before": tu.heldout_report(tu.z0, norms)},
+                   z={k: np.asarray(v) for k, v in tu.z0.items()})
+    _adam(tu, state, lambda s: None, tqdm(disable=True))
     # the population cost of CMA-ES / random search: 3 candidates on the batch of step 0
     zs = {k: np.stack([np.asarray(v) + s for s in (-0.2, 0.0, 0.3)])
           for k, v in tu.z0.items()}
     pop = np.asarray(tu.population_cost(zs, tu.batch_keys(0), norms)).tolist()
+    rec = state.record
     return {"devices": int(tu.mesh.size), "norms": norms, "population": pop,
             "z0": {k: np.asarray(v).tolist() for k, v in tu.z0.items()},
-            "z": {k: np.asarray(v).tolist() for k, v in state["z"].items()},
+            "z": {k: np.asarray(v).tolist() for k, v in state.z.items()},
             "history": [{k: v for k, v in h.items() if k != "wall_s"}
-                        for h in state["history"]],
-            "heldout": [state["heldout_before"], *state["heldout_curve"]]}
+                        for h in rec["history"]],
+            "heldout": [rec["heldout_before"], *rec["heldout_curve"]]}
 
 json.dump({str(d): run(d) for d in (1, 4)}, open(sys.argv[1], "w"))
 """
@@ -376,7 +379,7 @@ def test_tuner_on_four_devices_and_two_processes_reaches_the_one_device_gains(tm
     last = one["history"][-1]
     for name in ("kp", "kd"):
         _close([last[f"{name}_X"], last[f"{name}_Y"]], list(gains[name]), path=name)
-    assert (outs[0] / "checkpoint.pkl").exists() and (outs[0] / "history.csv").exists()
+    assert (outs[0] / "checkpoint.npz").exists() and (outs[0] / "history.csv").exists()
 
 
 def test_without_gloo_removes_interleaved_connection_lines_but_not_results():

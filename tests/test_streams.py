@@ -10,9 +10,10 @@ import pytest
 
 import wmrjax as W
 from wmrjax.controllers import get_controller
-from wmrjax.montecarlo.ensemble import ensemble_rollout, ensemble_terms, run_one_terms
+from wmrjax.montecarlo.ensemble import ensemble_rollout, ensemble_terms, run_one, run_one_terms
 from wmrjax.sim.rollout import rollout_terms
 from wmrjax.tune.cost import TERMS, run_terms
+from wmrjax.uncertainty import Drawn, Streamed
 from wmrjax.uncertainty.scenarios import SCENARIOS, Scenario, get_scenario
 
 P = W.RobotParams()
@@ -61,26 +62,55 @@ def test_stream_under_vmap_equals_each_run():
         np.testing.assert_allclose(dist[i], real.disturbance, rtol=0, atol=1e-12)
 
 
-def test_keys_threefry_cannot_slice_fall_back_to_the_arrays():
+def test_keys_threefry_cannot_slice_are_refused_not_drawn():
+    """Streamed() with a key whose single elements cannot be drawn is a ValueError saying
+    why (never a silent switch to the arrays); Drawn() takes any key."""
     sc = get_scenario("paper")
     key = jax.random.key(0, impl="rbg")
-    assert sc.stream(key, P, N, TC) is None
+    with pytest.raises(ValueError, match=r"cannot be streamed.*Threefry"):
+        sc.stream(key, P, N, TC)
     c = get_controller("fl")
     kw = dict(t_final=0.3, dt=TC)
-    got = run_one_terms(c, c.default_gains(), sc, key, P, REF, stream=True, **kw)
+    with pytest.raises(ValueError, match="cannot be streamed"):
+        run_one_terms(c, c.default_gains(), sc, key, P, REF, inputs=Streamed(), **kw)
+    with pytest.raises(ValueError, match="cannot be streamed"):
+        ensemble_terms(c, c.default_gains(), sc, key[None], P, REF, inputs=Streamed(), **kw)
+    got = run_one_terms(c, c.default_gains(), sc, key, P, REF, inputs=Drawn(), **kw)
     want = run_terms(ensemble_rollout(c, c.default_gains(), sc, key[None], P, REF, **kw))
     for k in TERMS:
         np.testing.assert_allclose(got.terms[k], want[k][0], rtol=1e-12)
 
 
+def test_inputs_choice_is_checked():
+    """inputs= takes Drawn() or Streamed() (the recorded rollouts only Drawn()); anything
+    else, the old boolean included, is refused naming what is allowed."""
+    c = get_controller("fl")
+    sc = get_scenario("paper")
+    key = jax.random.key(0)
+    kw = dict(t_final=0.1, dt=TC)
+    for bad in (True, "stream", Streamed, None):
+        with pytest.raises(TypeError, match=r"allowed: wmrjax.uncertainty.Drawn\(\) or "
+                                            r"wmrjax.uncertainty.Streamed\(\)"):
+            run_one_terms(c, c.default_gains(), sc, key, P, REF, inputs=bad, **kw)
+        with pytest.raises(TypeError, match="allowed"):
+            ensemble_terms(c, c.default_gains(), sc, key[None], P, REF, inputs=bad, **kw)
+    with pytest.raises(TypeError):
+        run_one_terms(c, c.default_gains(), sc, key, P, REF, stream=True, **kw)
+    for fn, k in ((run_one, key), (ensemble_rollout, key[None])):
+        with pytest.raises(ValueError, match=r"not allowed here; allowed: "
+                                             r"wmrjax.uncertainty.Drawn\(\)"):
+            fn(c, c.default_gains(), sc, k, P, REF, inputs=Streamed(), **kw)
+    assert Drawn() == Drawn() and hash(Streamed()) == hash(Streamed())
+
+
 def test_inputs_and_arrays_together_are_refused():
     c = get_controller("fl")
     _, _, stream = get_scenario("paper").stream(jax.random.key(0), P, 100, TC)
-    with pytest.raises(ValueError, match="either inputs="):
-        rollout_terms(c, c.default_gains(), P, REF, t_final=0.1, dt=TC, inputs=stream,
+    with pytest.raises(ValueError, match="either stream="):
+        rollout_terms(c, c.default_gains(), P, REF, t_final=0.1, dt=TC, stream=stream,
                       disturbance=jnp.zeros((100, 2)))
     with pytest.raises(TypeError, match="InputStream"):
-        rollout_terms(c, c.default_gains(), P, REF, t_final=0.1, dt=TC, inputs=object())
+        rollout_terms(c, c.default_gains(), P, REF, t_final=0.1, dt=TC, stream=object())
 
 
 def test_forward_mode_memory_is_flat_in_the_horizon():
@@ -107,9 +137,9 @@ def test_forward_mode_memory_is_flat_in_the_horizon():
 
     assert stream_segment(500) == stream_segment(4000) == 250  # the default segments
     for n_runs in (2, 4):
-        assert peak(n_runs, 0.5, stream=True) == peak(n_runs, 4.0, stream=True)
+        assert peak(n_runs, 0.5, inputs=Streamed()) == peak(n_runs, 4.0, inputs=Streamed())
     # ~sqrt(N) segments (as checkpointed): one segment's inputs, against N for the arrays
-    streamed = peak(4, 4.0, stream=True, checkpoint_every=50) - \
-        peak(4, 0.5, stream=True, checkpoint_every=20)
+    streamed = peak(4, 4.0, inputs=Streamed(), checkpoint_every=50) - \
+        peak(4, 0.5, inputs=Streamed(), checkpoint_every=20)
     drawn = peak(4, 4.0) - peak(4, 0.5)
     assert 0 < streamed < drawn / 50, (streamed, drawn)

@@ -1,4 +1,5 @@
-"""wmrjax.uncertainty._threefry reproduces jax.random bit for bit (the oracle), and falls back to it."""
+"""wmrjax.uncertainty._threefry reproduces jax.random bit for bit (the oracle), and calls it
+for the keys it cannot reproduce."""
 
 from __future__ import annotations
 

@@ -191,12 +191,13 @@ def bench_rollout(quick: bool) -> list[dict[str, Any]]:
 
 # (c), (d), (e) ---------------------------------------------------------------------------
 def _tuner(ctrl: str, batch: int, horizon: float, mode: str) -> Any:
-    from tuning.optimise import Tuner, build_parser, make_config
+    """The tuner of ``python -m tuning.optimise`` with these settings (float32, FSMC with
+    the exact engine evaluated, as the program builds it)."""
+    from wmrjax.tune import TuneConfig, Tuner
 
-    cfg = make_config(build_parser().parse_args(
-        ["--ctrl", ctrl, "--batch", str(batch), "--horizon", str(horizon), "--grad-mode", mode,
-         "--heldout", "1"]))
-    return Tuner(cfg)
+    options = {"fsmc": {"engine": "exact"}, "smc": {"switch": "sign"}}.get(ctrl, {})
+    return Tuner(TuneConfig(ctrl=ctrl, options=options, batch=batch, horizon=horizon,
+                            grad_mode=mode, heldout=1))
 
 
 NORMS = {"track": 1e-3, "heading": 1e-2, "chatter": 100.0, "effort": 0.5}
@@ -241,7 +242,7 @@ def bench_memory(quick: bool) -> list[dict[str, Any]]:
 
 
 def bench_compile(quick: bool) -> list[dict[str, Any]]:
-    from wmrjax.sim.rollout import _rollout
+    from wmrjax.sim.rollout import compiled_loops
 
     rows = []
     controller = get_controller("fsmc")
@@ -250,12 +251,11 @@ def bench_compile(quick: bool) -> list[dict[str, Any]]:
     t0 = time.perf_counter()
     jax.block_until_ready(W.rollout(controller, g, params, ref, t_final=T_FINAL, dt=1e-3).state)
     rows.append(_row("compile+run first FSMC rollout (40 s)", time.perf_counter() - t0, "s"))
-    cache_size: Any = _rollout._cache_size  # type: ignore[attr-defined]
-    before = cache_size()
+    before = compiled_loops()
     for k in (0.5, 0.7):
         g2 = g.__class__(kf=k)
         W.rollout(controller, g2, params.replace(M=9.0 + k), ref, t_final=T_FINAL, dt=1e-3)
-    rows.append(_row("recompilations after new gains/params", cache_size() - before,
+    rows.append(_row("recompilations after new gains/params", compiled_loops() - before,
                      "programs", note="must be 0"))
     tu = _tuner("fsmc", 4, 4.0 if quick else T_FINAL, "reverse")
     t0 = time.perf_counter()
@@ -338,8 +338,13 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-if __name__ == "__main__":
-    from wmrjax.cli.parsing import program_start
+def script() -> int:
+    """``python -m tuning.benchmark`` and the ``wmrjax-benchmark`` console script: the
+    programs' start-up (devices, XLA flags; before JAX starts), then :func:`main`."""
+    from wmrjax.cli import run_script
 
-    program_start()  # devices and XLA flags, before JAX starts
-    sys.exit(main())
+    return run_script(main, "python -m tuning.benchmark")
+
+
+if __name__ == "__main__":
+    sys.exit(script())

@@ -1,8 +1,8 @@
 """wmrjax: a differentiable JAX simulator of a non-holonomic wheeled mobile robot.
 
 The robot, the paper's controllers (feedback linearization, sliding mode, fuzzy sliding
-mode) and the tools to tune and stress them. The curated surface is below (``docs/api.md``
-lists it); each concept has its own subpackage:
+mode) and the tools to tune and stress them. The names below are the curated surface
+(``docs/api.md`` lists them); each concept has its own subpackage:
 
 ========================  ==========================================================
 ``wmrjax.plant``          robot parameters, dynamics (conventions stated once), references
@@ -11,36 +11,63 @@ lists it); each concept has its own subpackage:
 ``wmrjax.fuzzy``          the Mamdani engine (exact and smooth)
 ``wmrjax.uncertainty``    scenarios, their files, the in-loop streams of their draws
 ``wmrjax.montecarlo``     ensembles under ``vmap``, chunked and sharded: ``evaluate``
-``wmrjax.analysis``       metrics, statistics, the paper's claims
+``wmrjax.analysis``       metrics, statistics, the paper's claims and its reproduction
 ``wmrjax.tune``           cost, gain space, the tuner: ``TuneConfig``, ``tune``
-``wmrjax.plots``          figures of results
-``wmrjax.io``             atomic files, gains files
+``wmrjax.plots``          figures of results (matplotlib ``Figure`` objects)
+``wmrjax.io``             atomic files, gains files, trajectory tables
 ``wmrjax.runtime``        devices, processes, compilation cache, XLA-CPU flags
 ``wmrjax.cli``            what the command-line programs share (argparse lives here only)
 ========================  ==========================================================
+
+``wmrjax.tune`` is the tuning package and, called, its :func:`~wmrjax.tune.tune`.
 """
 
-from wmrjax import _moved
-from wmrjax.controllers import CONTROLLERS, get_controller
-from wmrjax.plant import RobotParams, dynamics, get_reference, paper_reference, reference
-from wmrjax.sim import DivergenceBound, RunTerms, Trajectory, rollout, rollout_terms
+from wmrjax import _moved, tune
+from wmrjax._version import __version__
+from wmrjax.controllers import CONTROLLERS, Controller, get_controller
+from wmrjax.montecarlo import EnsembleResult, evaluate
+from wmrjax.plant import (
+    REFERENCES,
+    Reference,
+    RobotParams,
+    dynamics,
+    get_reference,
+    paper_reference,
+    reference,
+)
+from wmrjax.sim import DivergenceBound, RunTerms, Trajectory, make_time_grid, rollout, rollout_terms
+from wmrjax.tune import CostWeights, TuneConfig, TuneResult
+from wmrjax.uncertainty import PAPER, SCENARIOS, Scenario, get_scenario, load_scenario
 
 _moved.install()
 
-__version__ = "0.1.0"
-
 __all__ = [
     "CONTROLLERS",
+    "PAPER",
+    "REFERENCES",
+    "SCENARIOS",
+    "Controller",
+    "CostWeights",
     "DivergenceBound",
+    "EnsembleResult",
+    "Reference",
     "RobotParams",
     "RunTerms",
+    "Scenario",
     "Trajectory",
+    "TuneConfig",
+    "TuneResult",
     "__version__",
     "dynamics",
+    "evaluate",
     "get_controller",
     "get_reference",
+    "get_scenario",
+    "load_scenario",
+    "make_time_grid",
     "paper_reference",
     "reference",
     "rollout",
     "rollout_terms",
+    "tune",
 ]

@@ -10,18 +10,22 @@
 # "modelling uncertainties and Gaussian white noises". The paper gives no parameter
 # values, gains, noise levels or numbers, only curves and sentences, so the comparison
 # here is qualitative: its seven claims, each with a criterion fixed before any result
-# was seen (`tuning/claims.py`), checked on our runs.
+# was seen (`wmrjax.analysis.claims`), checked on our runs.
 #
 # Everything uses the controllers' documented **default gains** (nothing tuned; notebook 03
 # tunes), the errata-corrected equations of notebook 01, 40 s at 1 kHz (RK4 step = control
 # period = 1 ms) and float64. The uncertain case is our `paper` scenario: ±20 % on mass,
 # inertias, CoM offset and friction, a bounded torque disturbance (|D| ≤ 0.04 N m) and
 # measurement noise (2 mm, 0.01 rad, 0.01 m/s); its magnitudes are ours, chosen without
-# looking at any controller (`wmrjax/scenarios.py` says why each value).
+# looking at any controller (`wmrjax/uncertainty/scenarios.py` says why each value).
+#
+# Everything is computed by one library call, `wmrjax.analysis.reproduction.reproduce`
+# (the nominal runs, the `paper` ensemble, the representative runs and the claims), and
+# drawn by `wmrjax.plots.paper`: what `python -m tuning.reproduce --out DIR` writes as files.
 #
 # *Stored without outputs*; `python notebooks/strip_outputs.py` strips them again after a
 # run. `WMRJAX_QUICK=1` (the test suite) runs a small ensemble; outputs go to a temporary
-# directory. The same reproduction, as files, is `python -m tuning.reproduce --out DIR`.
+# directory.
 
 # %%
 # Every size of this notebook is set here. WMRJAX_QUICK=1: small sizes (the test suite).
@@ -33,11 +37,9 @@ QUICK = os.environ.get("WMRJAX_QUICK", "0") == "1"
 OUT = Path(os.environ.get("WMRJAX_NB_OUT") or tempfile.mkdtemp(prefix="wmrjax-nb02-"))
 T_FINAL, DT, SETTLE = 40.0, 1e-3, 5.0   # the paper's horizon, RK4 step = control period, s
 N_MC = 8 if QUICK else 200              # runs of the 'paper' scenario per controller
-CHUNK = 8 if QUICK else 25              # runs per compiled call (N_MC must be a multiple)
+CHUNK = 8 if QUICK else 50              # runs per compiled call, split over the devices
 SEED = 0                                # keys = split(PRNGKey(SEED), N_MC), as the CLIs
 OFFSET = 0.1                            # initial X offset of the extra nominal runs, m
-RUN_CLI = not QUICK                     # also run `python -m tuning.reproduce` (minutes)
-assert N_MC % CHUNK == 0
 print(f"QUICK={QUICK}: {N_MC} runs per controller; outputs in {OUT}")
 
 # %%
@@ -48,54 +50,41 @@ from wmrjax.cli.parsing import program_start
 
 program_start()
 
-import subprocess
-import sys
+import io
+import json
+import time
 
 import jax
 import jax.numpy as jnp
 import matplotlib.pyplot as plt
 import numpy as np
-from IPython.display import Markdown, display
+from IPython.display import Image, Markdown, display
 
 # Float64: on the nominal plant the errors are below a micrometre, under float32's
 # resolution at the circle's 2.5 m scale.
 jax.config.update("jax_enable_x64", True)
 
 import wmrjax as W
-from wmrjax.analysis.claims import claims_markdown, evaluate_claims
 from wmrjax.analysis import metrics
-from wmrjax.controllers import (
-    FeedbackLinearization,
-    FLGains,
-    FSMCGains,
-    FuzzySlidingModeController,
-    SlidingModeController,
-    SMCGains,
-)
-from wmrjax.montecarlo.ensemble import ensemble_rollout
-from wmrjax.uncertainty.scenarios import get_scenario
+from wmrjax.analysis.claims import claims_markdown
+from wmrjax.analysis.reproduction import reproduce
+from wmrjax.io.atomic import atomic_write_json, atomic_write_text
+from wmrjax.plots import paper as paper_plots
 
 plt.rcParams.update({"figure.dpi": 80, "axes.grid": True, "grid.alpha": 0.3})
 P = W.RobotParams()
 REF = W.paper_reference(P)
-CONTROLLERS = {   # name -> (controller, default gains); the paper's choices
-    "fl": (FeedbackLinearization(), FLGains()),
-    "smc": (SlidingModeController(switch="sign"), SMCGains()),
-    "fsmc": (FuzzySlidingModeController(engine="exact"), FSMCGains()),
-}
 LABEL = {"fl": "FL", "smc": "SMC (sign)", "fsmc": "FSMC"}
 STYLE = {"fl": dict(color="tab:blue"), "smc": dict(color="tab:orange", ls=":"),
          "fsmc": dict(color="tab:green")}
-for name, (_, g) in CONTROLLERS.items():
-    print(f"{name}: {g}")
 
 
-def wrap(a):
-    return np.pi - np.mod(np.pi - a, 2 * np.pi)
-
-
-def host(tree):
-    return jax.tree_util.tree_map(np.asarray, tree)
+def show(fig):
+    """Show a matplotlib Figure of wmrjax.plots (made without pyplot, so not shown by
+    plt.show()) as a PNG at the notebook's figure dpi."""
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=plt.rcParams["figure.dpi"], bbox_inches="tight")
+    display(Image(buf.getvalue()))
 
 
 def show_table(rows, columns, fmt="{:.3g}"):
@@ -106,6 +95,25 @@ def show_table(rows, columns, fmt="{:.3g}"):
     display(Markdown("\n".join(lines)))
 
 # %% [markdown]
+# ## The reproduction, in one call
+#
+# `reproduce` runs, for FL, SMC (sign law) and FSMC (exact engine) with their default
+# gains: one deterministic run on the nominal plant, an ensemble of `N_MC` runs of the
+# `paper` scenario (`wmrjax.montecarlo.evaluate`: run `i` of every controller meets the
+# same drawn robot, disturbance and noise, key `i` of `split(PRNGKey(SEED), N_MC)`, the
+# keys the CLIs use), the representative run of each ensemble (its median run by whole-run
+# RMS position error, re-simulated with its trajectory) and the claims. Its result holds
+# every number used below.
+
+# %%
+t0 = time.perf_counter()
+rep = reproduce(N_MC, seed=SEED, chunk=CHUNK, horizon=T_FINAL, dt=DT, settle_time=SETTLE)
+print(f"reproduce: {time.perf_counter() - t0:.0f} s (with compilation)")
+CONTROLLERS = rep.controllers   # name -> (controller, default gains); the paper's choices
+for name, (_, g) in CONTROLLERS.items():
+    print(f"{name}: {g}")
+
+# %% [markdown]
 # ## 1. Without uncertainty (Figs. 5–9)
 #
 # One deterministic run per controller on the nominal plant, starting at rest on
@@ -114,10 +122,8 @@ def show_table(rows, columns, fmt="{:.3g}"):
 # and the chattering index (total variation of the torque per second).
 
 # %%
-nominal_traj = {n: host(W.rollout(c, g, P, REF, t_final=T_FINAL, dt=DT))
-                for n, (c, g) in CONTROLLERS.items()}
-nominal_metrics = {n: {k: np.asarray(v)[None] for k, v in metrics.summarise(tr, SETTLE).items()}
-                   for n, tr in nominal_traj.items()}
+nominal_traj = rep.nominal_trajectories
+nominal_metrics = rep.nominal
 cols = {"rms_pos": "RMS |e| (m)", "rms_heading_paper": "RMS heading err vs ψ_d (rad)",
         "rms_heading_model": "… vs model heading (rad)", "rms_torque_R": "RMS T_R (N m)",
         "peak_torque_R": "peak |T_R| (N m)", "chattering_index": "chattering (N m/s)"}
@@ -126,13 +132,8 @@ show_table({LABEL[n]: {v: float(m[k][0]) for k, v in cols.items()}
 
 # %%
 t = nominal_traj["fl"].t
-fig, ax = plt.subplots(figsize=(5.5, 5))
-ax.plot(*nominal_traj["fl"].reference.q.T, "k--", lw=3, alpha=0.4, label="reference (eq. 34)")
-for n, tr in nominal_traj.items():
-    ax.plot(*tr.state[:, :2].T, label=LABEL[n], **STYLE[n])
-ax.set(xlabel="X (m)", ylabel="Y (m)", aspect="equal", title="Fig. 5: the tracked paths")
-ax.legend()
-plt.show()
+nominal_figs = paper_plots.nominal_figures(nominal_traj)   # Figs. 5-9, as the CLI writes them
+show(nominal_figs["fig05_paths"])
 
 fig, axes = plt.subplots(3, 2, figsize=(12, 7), sharex=True)
 for i, (n, tr) in enumerate(nominal_traj.items()):
@@ -173,17 +174,8 @@ axes[0].legend()
 plt.tight_layout()
 plt.show()
 
-fig, axes = plt.subplots(1, 2, figsize=(13, 3.8))
-for n, tr in nominal_traj.items():
-    axes[0].plot(t, wrap(tr.reference.heading - tr.state[:, 2]), label=LABEL[n], **STYLE[n])
-    axes[1].semilogy(t, np.abs(wrap(tr.heading_model - tr.state[:, 2])) + 1e-14, lw=0.8,
-                     label=LABEL[n], color=STYLE[n]["color"])
-axes[0].axhline(2 * np.arctan(P.a / (50 * P.R)), color="k", lw=0.8)
-axes[0].set(xlabel="t (s)", ylabel="rad", title="Fig. 9: ψ_d − θ (the paper's heading)")
-axes[1].set(xlabel="t (s)", ylabel="rad", title="|θ_model − θ| (the model's heading)")
-axes[0].legend()
-plt.tight_layout()
-plt.show()
+show(nominal_figs["fig09_orientation_error"])
+print(f"2 atan(a / 50 R) = {2 * np.arctan(P.a / (50 * P.R)):.5f} rad")
 
 # %% [markdown]
 # **Torque (Fig. 8, claim C3).** FL and FSMC apply the same torque to several digits: at
@@ -196,7 +188,7 @@ plt.show()
 # peak torque is still not the largest).
 #
 # **Orientation (Fig. 9).** Against the paper's ψ_d every controller settles at
-# `+2 atan(a/50R) = 0.080` rad (the black line): that is the unreachable heading of
+# `+2 atan(a/50R) = 0.080` rad (the dashed line): that is the unreachable heading of
 # notebook 01, §4, not a controller's error. The paper's Fig. 9 shows errors going to
 # zero, which no robot with its CoM ahead of the axle can do on this reference. Against
 # the model's heading the errors are tiny and in the same order as the position errors.
@@ -215,43 +207,17 @@ show_table(rows, list(next(iter(rows.values()))))
 # %% [markdown]
 # ## 2. With uncertainty, disturbance and noise (Figs. 10–14)
 #
-# An ensemble of the `paper` scenario: run `i` of every controller meets the same drawn
-# robot, disturbance and noise (key `i` of `split(PRNGKey(SEED), N_MC)`, the keys the
-# CLIs use). Each run is simulated inside one compiled call per chunk of runs;
-# `summarise` reduces it to its metrics. As in `tuning.reproduce`, the figures show one
-# representative run per controller: its median run by whole-run RMS position error.
+# The ensemble of the `paper` scenario: run `i` of every controller met the same drawn
+# robot, disturbance and noise. Each run was simulated inside one compiled call per chunk
+# of runs and reduced to its metrics there (`wmrjax.montecarlo.evaluate`). The figures
+# show one representative run per controller: its median run by whole-run RMS position
+# error among its non-diverged runs (the lower median for an even count).
 
 # %%
-PAPER = get_scenario("paper")
-print(PAPER.description)
-keys = jax.random.split(jax.random.PRNGKey(SEED), N_MC)
-
-
-def run_ensemble(name):
-    """Per-run metrics (numpy, (N_MC,) each) and the median run's trajectory."""
-    ctrl, gains = CONTROLLERS[name]
-
-    @jax.jit
-    def sim(g, k):       # one compiled call: CHUNK closed loops and their metrics
-        tr = ensemble_rollout(ctrl, g, PAPER, k, P, REF, t_final=T_FINAL, dt=DT)
-        return tr, metrics.summarise(tr, SETTLE)
-
-    parts, last = [], None
-    for i in range(0, N_MC, CHUNK):
-        last, m = sim(gains, keys[i:i + CHUNK])
-        parts.append(host(m))
-    m = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
-    ok = np.flatnonzero(~m["diverged"])
-    order = ok[np.argsort(m["rms_pos"][ok], kind="stable")]
-    idx = int(order[(order.size - 1) // 2])          # the lower median, as tuning.reproduce
-    chunk0 = (idx // CHUNK) * CHUNK
-    tr = last if chunk0 == N_MC - CHUNK else sim(gains, keys[chunk0:chunk0 + CHUNK])[0]
-    return m, idx, host(jax.tree_util.tree_map(lambda x: x[idx - chunk0], tr))
-
-
-paper_metrics, rep_index, rep_traj = {}, {}, {}
+print(rep.paper_scenario.description)
+paper_metrics = {n: r.metrics for n, r in rep.paper.items()}
+rep_index, rep_traj = rep.representative, rep.representative_trajectories
 for n in CONTROLLERS:
-    paper_metrics[n], rep_index[n], rep_traj[n] = run_ensemble(n)
     m = paper_metrics[n]
     print(f"{LABEL[n]:10s} {m['diverged'].sum()} of {N_MC} diverged; median run #{rep_index[n]}: "
           f"RMS |e| {m['rms_pos'][rep_index[n]] * 1e3:.3f} mm")
@@ -271,38 +237,14 @@ for n, m in paper_metrics.items():
 show_table(rows, [lab for lab, _ in stat_cols.values()])
 
 # %%
-def two_panels(title, ylabel, series, scale=1.0, log=False):
-    fig, axes = plt.subplots(1, 2, figsize=(13, 3.6), sharey=True)
-    for ax, names, sub in ((axes[0], ("fl",), "(a) FL"),
-                           (axes[1], ("smc", "fsmc"), "(b) SMC dotted, FSMC solid")):
-        for n in names:
-            tr = rep_traj[n]
-            y = scale * series(tr)
-            (ax.semilogy if log else ax.plot)(tr.t, np.abs(y) if log else y, lw=0.8,
-                                              label=LABEL[n], **STYLE[n])
-        ax.set(xlabel="t (s)", title=f"{title} {sub}")
-        ax.legend(loc="upper left")
-    axes[0].set_ylabel(ylabel)
-    plt.tight_layout()
-    plt.show()
-
-
-fig, axes = plt.subplots(1, 2, figsize=(10, 4.8))
-for ax, names, sub in ((axes[0], ("fl",), "(a) FL"), (axes[1], ("smc", "fsmc"), "(b) SMC, FSMC")):
-    ax.plot(*rep_traj["fl"].reference.q.T, "k--", lw=3, alpha=0.4, label="reference")
-    for n in names:
-        ax.plot(*rep_traj[n].state[:, :2].T, label=LABEL[n], **STYLE[n])
-    ax.set(xlabel="X (m)", ylabel="Y (m)", aspect="equal", title=f"Fig. 10: paths {sub}")
-    ax.legend()
-plt.tight_layout()
-plt.show()
-two_panels("Fig. 11: X_d − X", "mm", lambda tr: tr.reference.q[:, 0] - tr.state[:, 0], 1e3)
-two_panels("Fig. 12: Y_d − Y", "mm", lambda tr: tr.reference.q[:, 1] - tr.state[:, 1], 1e3)
-two_panels("Fig. 13: ψ_d − θ", "rad", lambda tr: wrap(tr.reference.heading - tr.state[:, 2]))
-two_panels("Fig. 13': θ_model − θ", "rad", lambda tr: wrap(tr.heading_model - tr.state[:, 2]))
-two_panels("Fig. 14: T_R", "N m", lambda tr: tr.torque[:, 0])
+paper_figs = paper_plots.paper_figures(rep_traj, rep_index)   # Figs. 10-14, as the CLI's
+for fig in paper_figs.values():
+    show(fig)
 
 # %%
+hist_fig = paper_plots.error_histogram(rep.paper)
+show(hist_fig)
+
 fig, axes = plt.subplots(1, 4, figsize=(15, 3.5))
 for ax, (k, (lab, scale)) in zip(axes, [(k, v) for k, v in stat_cols.items()
                                         if k != "max_pos_settled"]):
@@ -336,14 +278,14 @@ plt.show()
 #
 # ## 3. The claims, checked
 #
-# `wmrjax.analysis.claims.evaluate_claims` applies the fixed criteria to the per-run metrics
-# above (the nominal runs and the `paper` ensemble); its notes say why a claim fails.
+# `wmrjax.analysis.claims.evaluate_claims` applied the fixed criteria to the per-run
+# metrics above (the nominal runs and the `paper` ensemble); its notes say why a claim fails.
 
 # %%
-claims = evaluate_claims(nominal_metrics, paper_metrics)
+claims = rep.claims
 display(Markdown(claims_markdown(
     claims, f"# Claims of section V ({N_MC} runs of 'paper' per controller, seed {SEED})")))
-verdicts = {c["id"]: c["holds"] for c in claims}
+verdicts = rep.verdicts()
 print("verdicts:", ", ".join(f"{k} {'holds' if v else 'does not hold'}"
                              for k, v in verdicts.items()))
 
@@ -373,25 +315,23 @@ print("verdicts:", ", ".join(f"{k} {'holds' if v else 'does not hold'}"
 # The other verdicts (C1–C5, C7) come out the same in quick and full mode; tuned gains
 # (notebook 03) change the torque and chattering numbers, not the structural reasons.
 #
-# ## 4. The same as files: `python -m tuning.reproduce`
+# ## 4. The same as files
 #
-# The command-line tool does all of the above and writes the figures (`fig05_paths.png`
-# … `fig14_torque_right.png`), `summary.json`, `runs.csv` and the claims table
-# (`claims.md`). It uses the same keys, so its verdicts match the ones above for the same
-# `--n`. It takes about a minute at `--n 200` (float64), so it runs here only in full
-# mode.
+# `python -m tuning.reproduce --out DIR --n N` makes the same `reproduce` call and writes
+# what it returns: the figures above (`fig05_paths.png` … `fig14_torque_right.png`,
+# `error_hist.png`), `summary.json`, `runs.csv` and the claims (`claims.json`,
+# `claims.md`); with the same keys its verdicts are the ones above for the same `--n`.
+# The records come from the result's own methods, so here they are written from `rep`.
 
 # %%
-cmd = [sys.executable, "-m", "tuning.reproduce", "--out", str(OUT / "reproduce"), "--n",
-       str(N_MC), "--seed", str(SEED), "--no-ablations", "--overwrite"]
-print(" ".join(cmd[1:]))
-if RUN_CLI:
-    env = dict(os.environ, WMRJAX_NO_PROGRESS="1")
-    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, check=True)
-    print(proc.stdout[-1500:])
-    import json
-
-    cli = json.loads((OUT / "reproduce" / "claims.json").read_text())["verdicts"]
-    print("CLI verdicts equal this notebook's:", cli == verdicts)
-else:
-    print("skipped in quick mode (WMRJAX_QUICK=1)")
+files = OUT / "reproduce"
+files.mkdir(parents=True, exist_ok=True)
+atomic_write_json(files / "summary.json", rep.summary())
+atomic_write_json(files / "claims.json", rep.claims_record())
+atomic_write_text(files / "claims.md", rep.claims_markdown())
+atomic_write_text(files / "runs.csv", rep.runs_csv())
+for stem, fig in {**nominal_figs, **paper_figs, "error_hist": hist_fig}.items():
+    fig.savefig(files / f"{stem}.png", dpi=100)
+print("wrote", ", ".join(sorted(p.name for p in files.iterdir())), "to", files)
+print("claims.json verdicts equal the ones above:",
+      json.loads((files / "claims.json").read_text())["verdicts"] == verdicts)

@@ -10,11 +10,12 @@
 #
 # 1. the cost of `wmrjax.tune.cost` (tracking, heading, chattering, effort, each
 #    normalised by its value at the default gains) on a vmapped grid over `(K_p, ρ)`;
-# 2. gradient descent (optax Adam) on the same cost, from the default gains;
+# 2. gradient descent on the same cost with the library's tuner, `wmrjax.tune.tune`
+#    (optax Adam through whole batches of noisy rollouts), from the default gains;
 # 3. the trade-off between tracking error and chattering: a Pareto front over several
-#    chattering weights;
+#    chattering weights, one `tune` call per weight;
 # 4. a smaller FSMC example;
-# 5. the same as a command: `python -m tuning.optimise`.
+# 5. a full run folder, exactly what `python -m tuning.optimise` writes.
 #
 # **Smooth laws.** The paper's sign law has zero gradient almost everywhere, so the heavy
 # parts use SMC with the `tanh` switching law (`tanh(s/φ)`, φ = 0.05 fixed), smooth
@@ -53,9 +54,8 @@ PARETO_STEPS = 8 if QUICK else 40           # Adam steps per chattering weight
 T_FSMC = 2.0 if QUICK else 5.0              # horizon of the FSMC runs, s
 FSMC_GRID = 4 if QUICK else 8               # FSMC grid points per gain
 FSMC_GRAD_STEPS = 2 if QUICK else 6         # forward-mode steps through the smooth engine
-CLI_ARGS = (["--iters", "3", "--batch", "2", "--horizon", "2", "--heldout", "4",
-             "--grad-mode", "forward", "--no-plots"] if QUICK else      # fastest to compile
-            ["--iters", "30", "--batch", "8", "--horizon", "20", "--heldout", "32"])
+RUN = (dict(iters=3, batch=2, horizon=2.0, heldout=4, grad_mode="forward") if QUICK  # fast
+       else dict(iters=30, batch=8, horizon=20.0, heldout=32))   # the §5 run folder
 assert N_TEST % N_TRAIN == 0
 print(f"QUICK={QUICK}; outputs in {OUT}")
 
@@ -70,23 +70,26 @@ program_start()
 import csv
 import dataclasses
 import json
-import subprocess
-import sys
 import time
 
 import jax
 import jax.numpy as jnp
 import matplotlib.pyplot as plt
 import numpy as np
-import optax
 from IPython.display import Image, Markdown, display
 
 import wmrjax as W
-from wmrjax.tune import cost as objective
 from wmrjax.controllers import FuzzySlidingModeController, SlidingModeController
 from wmrjax.montecarlo.ensemble import ensemble_rollout
+from wmrjax.runtime.cache import enable_compilation_cache
+from wmrjax.tune import CostWeights, TuneConfig, tune
+from wmrjax.tune import cost as objective
 from wmrjax.tune.gain_space import gain_space_for
 from wmrjax.uncertainty.scenarios import get_scenario
+
+# The tuner's programs depend on shapes and structure only (the weights are traced), so
+# with the persistent compilation cache the §3 runs reuse the §2 run's compiled code.
+enable_compilation_cache()
 
 plt.rcParams.update({"figure.dpi": 80, "axes.grid": True, "grid.alpha": 0.3})
 P = W.RobotParams()
@@ -187,92 +190,53 @@ plt.show()
 # default weights value chattering at half of tracking, so the cost prefers a smaller `ρ`
 # than the default 0.5.
 #
-# ## 2. Gradient descent
+# ## 2. Gradient descent with the tuner
 #
-# The gains are written through the bounded log parametrisation of
-# `wmrjax.tune.gain_space` (`g = exp(log lo + (log hi − log lo) σ(z))`, bounds `[d/20, 20 d]`):
-# every step of `z` is a relative change of the gain, and no step leaves the bounds.
-# `jax.value_and_grad` differentiates the batch cost through all `N_TRAIN` rollouts;
-# optax's Adam takes the steps.
+# `wmrjax.tune.tune` runs the gradient method of the command-line tuner: each iteration
+# draws a fresh batch of `N_TRAIN` realisations (keys folded from the seed), differentiates
+# the batch cost through every rollout (`jax.value_and_grad`), and takes an optax Adam step
+# with gradient clipping and a warm-up/cosine schedule. The gains are written through the
+# bounded log parametrisation of `wmrjax.tune.gain_space`
+# (`g = exp(log lo + (log hi − log lo) σ(z))`, bounds `[d/20, 20 d]`): every step of `z`
+# is a relative change of the gain, and no step leaves the bounds. `tuned=("kp", "rho")`
+# tunes only the two gains of the landscape (each axis has its own, X and Y); the others
+# stay at their defaults. The config is checked when it is made; nothing is written
+# (`out=None`).
 
 # %%
-def z_of(u):
-    """Unconstrained u = (u_kp, u_rho), the same on both axes -> the gain space's z."""
-    return {"kp": jnp.full(2, u[0]), "rho": jnp.full(2, u[1])}
-
-
-def loss(u, w, keys):
-    gains = SPACE.to_gains(z_of(u), TEMPLATE)
-    mean_terms, diverged, _ = batch_terms(gains, keys)
-    return cost_from(mean_terms, diverged, w, NORMS), mean_terms
-
-
-value_and_grad = jax.jit(jax.value_and_grad(loss, has_aux=True))
-z0 = SPACE.from_gains(TEMPLATE)
-u0 = jnp.array([z0["kp"][0], z0["rho"][0]])
-
-
-def gains_of(u):
-    g = SPACE.to_gains(z_of(jnp.asarray(u)), TEMPLATE)
-    return float(g.kp[0]), float(g.rho[0])
-
-
-def descend(w, steps, u=u0):
-    opt = optax.adam(LR)
-    state = opt.init(u)
-    path = [gains_of(u)]
-    costs = []
-    for _ in range(steps):
-        (c, _), g = value_and_grad(u, w, train_keys)
-        updates, state = opt.update(g, state)
-        u = optax.apply_updates(u, updates)
-        path.append(gains_of(u))
-        costs.append(float(c))
-    return u, np.array(path), costs
-
-
+SMC_RUN = TuneConfig(ctrl="smc", options={"switch": "tanh"}, tuned=("kp", "rho"),
+                     iters=GD_STEPS, batch=N_TRAIN, horizon=T_TUNE, dt=DT, heldout=N_TEST,
+                     lr=LR, eval_every=max(1, GD_STEPS // 4), seed=1)
 t0 = time.perf_counter()
-(c0, _), g0 = value_and_grad(u0, W_DEFAULT, train_keys)
-print(f"first gradient (compile + run): {time.perf_counter() - t0:.1f} s; cost {float(c0):.4f}, "
-      f"d cost / d (u_kp, u_rho) = {np.asarray(g0)}")
-t0 = time.perf_counter()
-u_tuned, path, costs = descend(W_DEFAULT, GD_STEPS)
-print(f"{GD_STEPS} Adam steps: {time.perf_counter() - t0:.1f} s; training cost "
-      f"{costs[0]:.4f} -> {costs[-1]:.4f}; K_p {path[0, 0]:.3g} -> {path[-1, 0]:.3g}, "
-      f"rho {path[0, 1]:.3g} -> {path[-1, 1]:.3g}")
+run = tune(SMC_RUN, progress=False)
+print(f"{GD_STEPS} Adam steps (with compilation): {time.perf_counter() - t0:.1f} s; "
+      f"training cost {run.history[0]['loss']:.4f} -> {run.history[-1]['loss']:.4f}")
+path = np.array([[10.0, 0.5]] + [[h["kp_X"], h["rho_X"]] for h in run.history])
+print(f"X axis: K_p {path[0, 0]:.3g} -> {path[-1, 0]:.3g}, rho {path[0, 1]:.3g} -> "
+      f"{path[-1, 1]:.3g}; tuned gains: kp {run.gains.kp}, rho {run.gains.rho}")
 
 fig, axes = plt.subplots(1, 2, figsize=(12, 4.2))
 landscape(axes[0], grid_cost(W_DEFAULT), "cost (default weights)")
-axes[0].plot(np.log10(path[:, 0]), np.log10(path[:, 1]), "r.-", label="Adam")
+axes[0].plot(np.log10(path[:, 0]), np.log10(path[:, 1]), "r.-", label="Adam (X axis)")
 axes[0].legend()
-axes[1].plot(costs, "o-")
-axes[1].set(xlabel="step", ylabel="training cost")
+axes[1].plot([h["loss"] for h in run.history], "o-", label="training batch (fresh each step)")
+axes[1].plot([h["rollouts"] / N_TRAIN for h in run.heldout_curve],
+             [h["cost"] for h in run.heldout_curve], "s-", label="held-out")
+axes[1].set(xlabel="step", ylabel="cost")
+axes[1].legend()
 plt.tight_layout()
 plt.show()
 
 # %% [markdown]
-# **Before and after, on held-out realisations.** The training batch is small, so the
-# tuned gains are checked on `N_TEST` realisations never used for tuning (evaluated in
-# batches of `N_TRAIN`, which reuses the compiled function). A cost below 1.7 is better
-# than the default; the normalisers come from the training batch, so the default's
-# held-out cost is only close to 1.7.
+# **Before and after, on held-out realisations.** Each training batch is small, so the
+# tuner checks the gains on `N_TEST` realisations never used for training: `run.heldout_before`
+# and `run.heldout_after`. Its normalisers are the terms of the default gains on its first
+# training batch, so the default's held-out cost is close to, not exactly, 1.7.
 
 # %%
-def heldout(u):
-    """Mean terms on the held-out keys, N_TRAIN at a time through the compiled gradient
-    function (its gradient is dropped): no new compilation."""
-    parts = [value_and_grad(u, W_DEFAULT, test_keys[i:i + N_TRAIN])[0][1]
-             for i in range(0, N_TEST, N_TRAIN)]
-    terms = {k: float(np.mean([p[k] for p in parts])) for k in TERMS}
-    terms["cost"] = float(cost_from(terms, False, W_DEFAULT, NORMS))
-    return terms
-
-
-kp_t, rho_t = gains_of(u_tuned)
-before, after = heldout(u0), heldout(u_tuned)
+before, after = run.heldout_before, run.heldout_after
 units = {"track": "m", "heading": "rad", "chatter": "N m/s", "effort": "N m", "cost": ""}
-lines = [f"| | default (K_p 10, ρ 0.5) | tuned (K_p {kp_t:.3g}, ρ {rho_t:.3g}) | ratio |",
-         "|---|---|---|---|"]
+lines = ["| | default (K_p 10, ρ 0.5) | tuned | ratio |", "|---|---|---|---|"]
 for k in (*TERMS, "cost"):
     lines.append(f"| {k} ({units[k]}) | {before[k]:.4g} | {after[k]:.4g} | "
                  f"{after[k] / before[k]:.2f} |")
@@ -282,9 +246,10 @@ display(Markdown("\n".join(lines)))
 # ## 3. How much chattering is worth: a Pareto front
 #
 # The chattering weight sets the exchange rate between tracking error and torque
-# activity. For each weight, Adam runs from the default gains (the same compiled gradient:
-# the weights are traced); the grid's `(tracking, chattering)` pairs, computed once in §1,
-# give the front of non-dominated gains to compare against.
+# activity. For each weight the tuner runs again from the default gains (`SMC_RUN` with other
+# weights: the weights are traced, so the compiled programs are the same); the grid's
+# `(tracking, chattering)` pairs, computed once in §1 on the training keys, give the front of
+# non-dominated gains to compare against. The tuned points are the tuner's held-out figures.
 
 # %%
 front_pts = np.stack([grid_terms["track"].ravel(), grid_terms["chatter"].ravel()], 1)
@@ -300,10 +265,10 @@ front = np.array(front)
 results = {}
 t0 = time.perf_counter()
 for wc in CHATTER_WEIGHTS:
-    w = W_DEFAULT.at[TERMS.index("chatter")].set(wc)
-    u_w, path_w, _ = descend(w, PARETO_STEPS)
-    (_, terms_w), _ = value_and_grad(u_w, w, train_keys)
-    results[wc] = (path_w[-1], {k: float(v) for k, v in terms_w.items()})
+    run_w = tune(SMC_RUN.replace(weights=CostWeights(chatter=wc), iters=PARETO_STEPS,
+                                 eval_every=PARETO_STEPS), progress=False)
+    g_w = (float(run_w.gains.kp[0]), float(run_w.gains.rho[0]))
+    results[wc] = (g_w, run_w.heldout_after)
 print(f"{len(CHATTER_WEIGHTS)} weights x {PARETO_STEPS} steps: {time.perf_counter() - t0:.1f} s")
 
 fig, axes = plt.subplots(1, 2, figsize=(13, 4.5))
@@ -321,7 +286,7 @@ for i, (wc, (g, terms_w)) in enumerate(results.items()):
     axes[1].annotate(f"w={wc:g}", (np.log10(g[0]), np.log10(g[1])), textcoords="offset points",
                      xytext=(6, 4), fontsize=8)
 ax.set(xscale="log", yscale="log", xlabel="RMS position error (mm)",
-       ylabel="chattering index (N m/s)", title="training batch")
+       ylabel="chattering index (N m/s)", title="grid (training keys), tuned (held-out)")
 ax.legend(fontsize=8)
 landscape(axes[1], grid_terms["chatter"], "chattering index (N m/s)")
 axes[1].set_title("tuned gains per chattering weight")
@@ -329,7 +294,7 @@ plt.tight_layout()
 plt.show()
 
 # %% [markdown]
-# The Adam end points move along the grid's front, from the default: a small chattering
+# The tuned points move along the grid's front, from the default: a small chattering
 # weight trades torque activity for tracking, a large one gives up tracking for a quiet
 # torque (with `PARETO_STEPS` steps they have not all converged, in quick mode least).
 # Nothing here picks the "right" weight; that is a design decision about the actuators,
@@ -380,64 +345,51 @@ ax.legend()
 plt.show()
 
 # %%
-SMOOTH = FSMC.smooth()                                  # engine="smooth", for gradients
-
-
-def f_loss(u):
-    gains = F_SPACE.to_gains({"kf": jnp.full(2, u[0]), "g_s": jnp.full(2, u[1])}, F_TEMPLATE)
-    mean_terms, diverged, _ = batch_terms(gains, train_keys, T_FSMC, SMOOTH)
-    cost = cost_from(mean_terms, diverged, W_DEFAULT, F_NORMS)
-    return cost, cost
-
-
-f_grad = jax.jit(jax.jacfwd(f_loss, has_aux=True))       # -> (gradient, cost)
-fz = F_SPACE.from_gains(F_TEMPLATE)
-u = jnp.array([fz["kf"][0], fz["g_s"][0]])
+FSMC_RUN = TuneConfig(ctrl="fsmc", tuned=("kf", "g_s"), iters=FSMC_GRAD_STEPS, batch=N_TRAIN,
+                      horizon=T_FSMC, dt=DT, heldout=N_TRAIN, grad_mode="forward",
+                      eval_every=FSMC_GRAD_STEPS, seed=1)
 t0 = time.perf_counter()
-jax.block_until_ready(f_grad(u))
-print(f"forward-mode gradient through the smooth engine: {time.perf_counter() - t0:.1f} s to "
-      "compile and run once")
-opt = optax.adam(LR)
-state = opt.init(u)
-for step in range(FSMC_GRAD_STEPS + 1):
-    grad, cost = f_grad(u)
-    g = F_SPACE.to_gains({"kf": jnp.full(2, u[0]), "g_s": jnp.full(2, u[1])}, F_TEMPLATE)
-    print(f"after {step} steps: K_f {float(g.kf[0]):.3g}, g_s {float(g.g_s[0]):.3g}, "
-          f"smooth-engine cost {float(cost):.4f}")
-    updates, state = opt.update(grad, state)
-    u = optax.apply_updates(u, updates)
+f_run = tune(FSMC_RUN, progress=False)   # trains FSMC.smooth(), reports the exact engine
+print(f"{FSMC_GRAD_STEPS} forward-mode steps through the smooth engine (with compilation): "
+      f"{time.perf_counter() - t0:.1f} s")
+for h in f_run.history:
+    print(f"step {h['iteration']}: K_f {h['kf_X']:.3g}, g_s {h['g_s_X']:.3g} (X axis), "
+          f"smooth-engine training cost {h['loss']:.4f}")
+print(f"held-out cost, exact engine: {f_run.heldout_before['cost']:.4f} -> "
+      f"{f_run.heldout_after['cost']:.4f}")
 
 # %% [markdown]
-# ## 5. The command line: `python -m tuning.optimise`
+# ## 5. A run folder: what `python -m tuning.optimise` writes
 #
 # The tuner does this at scale: a fresh batch of realisations each iteration, all four
 # SMC gains per axis (`K_p, K_i, K_d, ρ`), the sign law's smooth `tanh(s/T)` surrogate
 # with an annealed temperature `T` for training, reverse-mode gradients with
 # `jax.checkpoint` over scan segments (memory O(√N) in the horizon), and before/after
-# metrics of the **exact** controller on held-out realisations. It writes `gains.json`
-# (which `python -m tuning.montecarlo --gains` reads, notebook 04), `history.csv`,
-# `heldout.csv` and figures. The call below is tiny in quick mode (three iterations of
-# two 2-second runs, forward-mode gradients, no figures: the fastest to compile); it is
-# the shape of a real run, not a real tuning.
+# metrics of the **exact** controller on held-out realisations. With `out=` it writes the
+# folder the command line writes: `gains.json` (which `wmrjax.montecarlo` and
+# `python -m tuning.montecarlo --gains` read, notebook 04), `history.csv`, `heldout.csv`,
+# `checkpoint.npz` (`resume=True` continues a killed run) and figures. The command line is
+# `python -m tuning.optimise --ctrl smc --out DIR` with the same options. The run below is
+# tiny in quick mode (three iterations of two 2-second runs, forward-mode gradients: the
+# fastest to compile); it is the shape of a real run, not a real tuning.
 
 # %%
-cmd = [sys.executable, "-m", "tuning.optimise", "--ctrl", "smc", *CLI_ARGS,
-       "--out", str(OUT / "optimise"), "--overwrite"]
-print(" ".join(cmd[1:]))
 t0 = time.perf_counter()
-proc = subprocess.run(cmd, capture_output=True, text=True, check=True,
-                      env=dict(os.environ, WMRJAX_NO_PROGRESS="1"))
-print(proc.stdout[-1200:])
-print(f"({time.perf_counter() - t0:.0f} s)")
-result = json.loads((OUT / "optimise" / "gains.json").read_text())
+folder = OUT / "optimise"
+cli_run = tune(TuneConfig(ctrl="smc", options={"switch": "sign"}, **RUN), out=folder,
+               overwrite=True, progress=False)
+print(f"({time.perf_counter() - t0:.0f} s) wrote {sorted(p.name for p in folder.iterdir())}")
+for k in ("cost", "track", "chatter"):
+    print(f"held-out {k}: {cli_run.heldout_before[k]:.5g} -> {cli_run.heldout_after[k]:.5g}")
+result = json.loads((folder / "gains.json").read_text())
 print("tuned gains:", json.dumps(result["controllers"]["smc"]["gains"]))
-with open(OUT / "optimise" / "history.csv", newline="") as fh:
+with open(folder / "history.csv", newline="") as fh:
     hist = list(csv.DictReader(fh))
 it = [int(h["iteration"]) for h in hist]
 fig, axes = plt.subplots(1, 2, figsize=(12, 3.6))
 axes[0].plot(it, [float(h["loss"]) for h in hist], "o-")
 axes[0].set(xlabel="iteration", ylabel="training cost (smooth surrogate)",
-            title="tuning.optimise: history.csv")
+            title="history.csv")
 for g in ("kp", "ki", "kd", "rho"):
     for ax_name, ls in (("X", "-"), ("Y", "--")):
         axes[1].plot(it, [float(h[f"{g}_{ax_name}"]) for h in hist], ls, label=f"{g} {ax_name}")
@@ -445,14 +397,13 @@ axes[1].set(xlabel="iteration", ylabel="gain", yscale="log", title="gains per it
 axes[1].legend(ncol=4, fontsize=7)
 plt.tight_layout()
 plt.show()
-if (OUT / "optimise" / "before_after.png").exists():     # not written with --no-plots
-    display(Image(filename=str(OUT / "optimise" / "before_after.png"), width=900))
+display(Image(filename=str(folder / "before_after.png"), width=900))
 
 # %% [markdown]
 # Each iteration of the tuner sees a fresh batch of realisations at a lower temperature
 # of the smooth surrogate, so its training cost is noisy from one iteration to the next
-# (and three iterations say nothing); the held-out "before -> after" lines the CLI prints,
-# with the exact sign-law controller on realisations never trained on, are the measure.
+# (and three iterations say nothing); the held-out "before -> after" figures, with the
+# exact sign-law controller on realisations never trained on, are the measure.
 # A real run is `python -m tuning.optimise --ctrl smc --out runs/smc` (40 iterations of
 # 16 runs of 40 s); notebook 04 evaluates its `gains.json` over a large ensemble when
 # `WMRJAX_GAINS` names it.

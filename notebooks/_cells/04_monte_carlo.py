@@ -8,15 +8,15 @@
 # drawn many times, and the question is the spread: how bad are the worst runs, and
 # which drawn departure from the nominal robot made them bad?
 #
-# 1. ensembles of FL, SMC and FSMC with their default gains (`ensemble_rollout`, common
-#    random numbers: run `i` of every controller meets the same robot, disturbance and
-#    noise);
+# 1. ensembles of FL, SMC and FSMC with their default gains (`wmrjax.montecarlo.evaluate`,
+#    common random numbers: run `i` of every controller meets the same robot, disturbance
+#    and noise);
 # 2. the distributions of error, heading error, torque and chattering;
 # 3. the causes: rank correlations of each run's metrics with its drawn parameters and
 #    disturbance, and a prediction of every FL run's error from the model errors that
 #    drive it;
-# 4. tuned gains against the defaults, run by run, with `python -m tuning.montecarlo
-#    --gains`.
+# 4. tuned gains against the defaults, run by run, with the same `evaluate` (what
+#    `python -m tuning.montecarlo --gains` runs).
 #
 # *Stored without outputs*; `python notebooks/strip_outputs.py` strips them again.
 # `WMRJAX_QUICK=1` (the test suite) runs a small ensemble; outputs go to a temporary
@@ -32,14 +32,14 @@ from pathlib import Path
 QUICK = os.environ.get("WMRJAX_QUICK", "0") == "1"
 OUT = Path(os.environ.get("WMRJAX_NB_OUT") or tempfile.mkdtemp(prefix="wmrjax-nb04-"))
 N_RUNS = 32 if QUICK else 1000      # realisations of the 'paper' scenario per controller
-CHUNK = 32 if QUICK else 125        # runs per compiled call (N_RUNS must be a multiple)
+CHUNK = 32 if QUICK else 125        # runs per compiled call, split over the devices
+N_PATHS = 8 if QUICK else 16        # runs kept with their trajectories (envelopes, spectra)
 T_FINAL = 20.0 if QUICK else 40.0   # horizon, s (the paper's: 40)
 DT, SETTLE = 1e-3, 5.0              # RK4 step = control period; start of the settled window, s
 SEED = 0                            # keys = split(PRNGKey(SEED), N_RUNS), as the CLI's
 N_CANDIDATES = 6 if QUICK else 24   # gains tried by the quick search of section 4
 N_WORST = 5                         # worst runs listed
 GAINS_FILE = os.environ.get("WMRJAX_GAINS")   # optional tuned gains (section 4)
-assert N_RUNS % CHUNK == 0
 print(f"QUICK={QUICK}: {N_RUNS} runs of {T_FINAL:g} s per controller; outputs in {OUT}")
 
 # %%
@@ -50,21 +50,17 @@ from wmrjax.cli.parsing import program_start
 
 program_start()
 
-import csv
-import json
-import subprocess
-import sys
+import io
 import time
 
 import jax
 import jax.numpy as jnp
 import matplotlib.pyplot as plt
 import numpy as np
-from IPython.display import Markdown, display
+from IPython.display import Image, Markdown, display
 
 import wmrjax as W
-from wmrjax.plant import dynamics as D
-from wmrjax import metrics, objective
+from wmrjax import montecarlo as mc
 from wmrjax.controllers import (
     FeedbackLinearization,
     FLGains,
@@ -73,7 +69,10 @@ from wmrjax.controllers import (
     SlidingModeController,
     SMCGains,
 )
-from wmrjax.montecarlo.ensemble import ensemble_rollout
+from wmrjax.io.gains import load_gains, save_gains
+from wmrjax.plant import dynamics as D
+from wmrjax.plots import montecarlo as mc_plots
+from wmrjax.tune import cost as objective
 from wmrjax.uncertainty.scenarios import get_scenario
 
 plt.rcParams.update({"figure.dpi": 80, "axes.grid": True, "grid.alpha": 0.3})
@@ -91,6 +90,14 @@ COLOR = {"fl": "tab:blue", "smc": "tab:orange", "fsmc": "tab:green"}
 keys = jax.random.split(jax.random.PRNGKey(SEED), N_RUNS)
 
 
+def show(fig):
+    """Show a matplotlib Figure of wmrjax.plots (made without pyplot, so not shown by
+    plt.show()) as a PNG at the notebook's figure dpi."""
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=plt.rcParams["figure.dpi"], bbox_inches="tight")
+    display(Image(buf.getvalue()))
+
+
 def table(rows, fmt="{:.3g}"):
     cols = list(next(iter(rows.values())))
     lines = ["| | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]
@@ -102,37 +109,28 @@ def table(rows, fmt="{:.3g}"):
 # %% [markdown]
 # ## 1. Ensembles of the default gains
 #
-# One compiled function per controller maps a chunk of keys to the per-run metrics of
-# `wmrjax.analysis.metrics.summarise` (and the cost terms of `wmrjax.tune.cost`); the
-# trajectories never leave it. The gains are an argument, so §4 evaluates other gains
-# with the same compiled code.
+# `wmrjax.montecarlo.evaluate` runs one compiled function per controller that maps a
+# chunk of keys to the per-run metrics of `wmrjax.analysis.metrics.summarise` (the
+# trajectories never leave it), split over the devices. The gains are an argument of the
+# compiled code, so §4 evaluates other gains without compiling again. `keep` re-simulates
+# the first runs with their full trajectories, for the figures of `wmrjax.plots.montecarlo`.
 
 # %%
-def metric_fn(ctrl):
-    @jax.jit
-    def f(gains, k):
-        tr = ensemble_rollout(ctrl, gains, PAPER, k, P, REF, t_final=T_FINAL, dt=DT)
-        return metrics.summarise(tr, SETTLE), objective.run_terms(tr)
-    return f
-
-
-FNS = {n: metric_fn(c) for n, (c, _) in CONTROLLERS.items()}
-
-
-def ensemble(name, gains, k=keys):
-    parts = [jax.tree_util.tree_map(np.asarray, FNS[name](gains, k[i:i + CHUNK]))
-             for i in range(0, len(k), CHUNK)]
-    summary = {m: np.concatenate([p[0][m] for p in parts]) for m in parts[0][0]}
-    terms = {m: np.concatenate([p[1][m] for p in parts]) for m in parts[0][1]}
-    return summary, terms
-
-
-results, TERMS0 = {}, {}
-for n, (_, g) in CONTROLLERS.items():
+ENSEMBLES, results = {}, {}
+for n, (c, g) in CONTROLLERS.items():
     t0 = time.perf_counter()
-    results[n], TERMS0[n] = ensemble(n, g)
+    ENSEMBLES[n] = mc.evaluate(c, g, PAPER, n=N_RUNS, seed=SEED, robot=P, reference=REF,
+                               horizon=T_FINAL, dt=DT, settle_time=SETTLE, chunk=CHUNK,
+                               keep=N_PATHS)
+    results[n] = ENSEMBLES[n].metrics          # {metric: (N_RUNS,) array}, run i = key i
+    s = ENSEMBLES[n].summary()
     print(f"{LABEL[n]:10s} {N_RUNS} runs in {time.perf_counter() - t0:.1f} s (with compilation), "
-          f"{results[n]['diverged'].sum()} diverged")
+          f"{s['n_diverged']} diverged")
+
+# %%
+title = f"'paper' scenario, {N_RUNS} runs of {T_FINAL:g} s"
+show(mc_plots.envelopes(ENSEMBLES, title + f" ({N_PATHS} paths each)"))
+show(mc_plots.torque_spectra(ENSEMBLES, title))
 
 # %% [markdown]
 # ## 2. Distributions
@@ -361,63 +359,55 @@ plt.show()
 #
 # Unless `WMRJAX_GAINS` names a gains file of `python -m tuning.optimise`, a quick stand-in
 # for tuning is run here: `N_CANDIDATES` random SMC gains `(K_p, ρ)` within a factor of
-# four of the defaults, scored with the tuner's cost (`objective.run_cost`, default
-# weights, normalised by the default gains) on one chunk of **training** realisations
-# drawn from another seed, never from the evaluation keys above. The chosen gains are
-# written in the `wmrjax-gains/1` format and evaluated by the Monte-Carlo CLI on the same
-# `N_RUNS` keys as §1, so each tuned run can be compared with the default run that met
-# the same robot.
+# four of the defaults, scored with the tuner's cost (`wmrjax.tune.cost.run_cost`,
+# default weights, normalised by the default gains) on the in-loop cost terms of one chunk
+# of **training** realisations (`wmrjax.montecarlo.ensemble_terms`, what the tuner
+# differentiates) drawn from another seed, never from the evaluation keys above. The
+# chosen gains are written in the `wmrjax-gains/1` format, read back as
+# `python -m tuning.montecarlo --gains` reads them, and evaluated on the same `N_RUNS`
+# keys as §1, so each tuned run can be compared with the default run that met the same
+# robot.
 
 # %%
 if GAINS_FILE:
-    entry_name, entry = next(iter(json.loads(Path(GAINS_FILE).read_text())["controllers"].items()))
     gains_path = Path(GAINS_FILE)
-    print(f"using {GAINS_FILE}: {entry_name} {entry}")
+    print(f"using {GAINS_FILE}")
 else:
-    entry_name = "smc"
     ctrl, g0 = CONTROLLERS["smc"]
     train = jax.random.split(jax.random.PRNGKey(SEED + 1), CHUNK)
-    _, base = ensemble("smc", g0, train)
-    norms = {k: float(np.mean(v)) for k, v in base.items()}
+    train_terms = jax.jit(lambda g, k: mc.ensemble_terms(ctrl, g, PAPER, k, P, REF,
+                                                         t_final=T_FINAL, dt=DT))
+    base = train_terms(g0, train)
+    norms = {k: float(np.mean(v)) for k, v in base.terms.items()}
     rng = np.random.default_rng(SEED)
     cands = np.exp(rng.uniform(np.log(0.25), np.log(4.0), size=(N_CANDIDATES, 2)))
     weights = objective.CostWeights()
     scored = []
     for kp_f, rho_f in [(1.0, 1.0), *cands]:
         g = SMCGains(kp=10.0 * kp_f, rho=0.5 * rho_f)
-        summary, terms = ensemble("smc", g, train)
-        cost = float(objective.reduce_batch(objective.run_cost(
-            {k: jnp.asarray(v) for k, v in terms.items()}, jnp.asarray(summary["diverged"]),
-            weights, norms)))
+        run = train_terms(g, train)
+        cost = float(objective.reduce_batch(objective.run_cost(run.terms, run.diverged,
+                                                               weights, norms)))
         scored.append((cost, 10.0 * kp_f, 0.5 * rho_f))
     scored.sort()
     table({f"K_p {kp:.3g}, ρ {rho:.3g}" + (" (default)" if (kp, rho) == (10.0, 0.5) else ""):
            {"training cost": c} for c, kp, rho in scored})
     _, kp_best, rho_best = scored[0]
-    best = SMCGains(kp=kp_best, rho=rho_best)
-    entry = {"options": {"switch": "sign"},
-             "gains": {f: np.asarray(getattr(best, f)).tolist() for f in
-                       ("kp", "ki", "kd", "rho", "phi", "temperature")}}
-    gains_path = OUT / "gains.json"
-    gains_path.write_text(json.dumps({"format": "wmrjax-gains/1",
-                                      "controllers": {"smc": entry}}, indent=2))
+    gains_path = save_gains(OUT / "gains.json", {"smc": (ctrl, SMCGains(kp=kp_best,
+                                                                        rho=rho_best))})
     print(f"chose K_p = {kp_best:.3g}, rho = {rho_best:.3g}; wrote {gains_path}")
 
 # %%
-cmd = [sys.executable, "-m", "tuning.montecarlo", "--ctrl", entry_name, "--gains", str(gains_path),
-       "--scenario", "paper", "--n", str(N_RUNS), "--seed", str(SEED), "--t-final", str(T_FINAL),
-       "--dt", str(DT), "--settle-time", str(SETTLE), "--chunk", str(CHUNK), "--no-figures",
-       "--out", str(OUT / "mc_tuned"), "--overwrite"]
-print(" ".join(cmd[1:]))
+entry_name, (tuned_ctrl, tuned_gains) = next(iter(load_gains(gains_path).items()))
+print(f"{entry_name}: {tuned_ctrl.name} {tuned_gains}")
 t0 = time.perf_counter()
-proc = subprocess.run(cmd, capture_output=True, text=True, check=True,
-                      env=dict(os.environ, WMRJAX_NO_PROGRESS="1"))
-print(proc.stdout[-2200:])
+tuned_result = mc.evaluate(tuned_ctrl, tuned_gains, PAPER, n=N_RUNS, seed=SEED, robot=P,
+                           reference=REF, horizon=T_FINAL, dt=DT, settle_time=SETTLE,
+                           chunk=CHUNK)
+print(mc.format_table(entry_name, tuned_result.summary(), tuned_result.throughput(),
+                      label=f"{entry_name}, tuned gains"))
 print(f"({time.perf_counter() - t0:.0f} s)")
-with open(OUT / "mc_tuned" / "runs.csv", newline="") as fh:
-    rows_csv = [r for r in csv.DictReader(fh) if r["controller"] == entry_name]
-tuned = {k: np.array([float(r[k]) for r in rows_csv]) for k in rows_csv[0]
-         if k not in ("controller", "run")}
+tuned = tuned_result.metrics
 assert len(tuned["rms_pos"]) == N_RUNS
 
 # %%
@@ -446,8 +436,8 @@ print(f"{LABEL[entry_name]}: default vs tuned gains on the same {N_RUNS} realisa
 table(rows)
 
 # %% [markdown]
-# The CLI's `runs.csv` gives one row per run in key order, so the comparison above is
-# paired: the same robot, disturbance and noise under both sets of gains. The search
+# `evaluate` returns the metrics run by run in key order (as the CLI's `runs.csv`), so the
+# comparison above is paired: the same robot, disturbance and noise under both sets of gains. The search
 # settles on a larger `K_p` and a smaller `ρ` (in our quick and full runs alike): the
 # chattering index drops by 40–45 % in *every* run, while the tracking error stays where
 # it was (about half the runs a little better, half a little worse: the paired column

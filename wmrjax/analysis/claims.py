@@ -17,12 +17,13 @@ result was looked at; thresholds are stated in SI units:
 * every statistic is over the non-diverged runs; divergences are counted apart.
 
 Nothing here tunes anything: the numbers come from the controllers' documented default
-gains (see :mod:`tuning.reproduce`).
+gains (:func:`wmrjax.analysis.reproduction.reproduce` runs them; ``python -m
+tuning.reproduce`` writes the table).
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -317,7 +318,7 @@ def evaluate_claims(nominal: Mapping[str, Mapping[str, Any]],
     return out
 
 
-def verdicts(claims: list[Mapping[str, Any]]) -> dict[str, bool]:
+def verdicts(claims: Sequence[Mapping[str, Any]]) -> dict[str, bool]:
     """``{claim id: holds}``."""
     return {c["id"]: bool(c["holds"]) for c in claims}
 
@@ -332,7 +333,7 @@ def _fmt_measured(m: Any) -> str:
     return str(m)
 
 
-def claims_markdown(claims: list[Mapping[str, Any]], header: str = "") -> str:
+def claims_markdown(claims: Sequence[Mapping[str, Any]], header: str = "") -> str:
     """A Markdown table of the claims (id, claim, criterion, measured, verdict, note)."""
     lines = []
     if header:
@@ -350,7 +351,7 @@ def claims_markdown(claims: list[Mapping[str, Any]], header: str = "") -> str:
     return "\n".join(lines) + "\n"
 
 
-def claims_text(claims: list[Mapping[str, Any]]) -> str:
+def claims_text(claims: Sequence[Mapping[str, Any]]) -> str:
     """A plain-text version for the terminal."""
     out = []
     for c in claims:

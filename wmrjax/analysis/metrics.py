@@ -58,7 +58,9 @@ from typing import Any
 import jax.numpy as jnp
 import numpy as np
 
+from wmrjax.plant.angles import wrap_angle
 from wmrjax.pytree import is_concrete
+from wmrjax.sim.running import safe_sqrt
 
 __all__ = [
     "DEFAULT_CUTOFF_HZ",
@@ -120,15 +122,6 @@ METRIC_DOCS: dict[str, str] = {
 # --------------------------------------------------------------------------- helpers
 
 
-def wrap_angle(angle: Array) -> Array:
-    """Wrap angles (rad) to (-π, π]: ``π`` stays ``π`` and ``-π`` maps to ``π``.
-
-    The gradient is 1 everywhere (away from the jump at the boundary).
-    """
-    angle = jnp.asarray(angle)
-    return jnp.pi - jnp.mod(jnp.pi - angle, 2.0 * jnp.pi)
-
-
 def _times(traj: Any) -> Array:
     t = jnp.asarray(traj.t)
     if t.ndim < 1:
@@ -162,12 +155,6 @@ def settle_weights(traj: Any, settle_time: Array = 0.0) -> Array:
     return (t >= jnp.asarray(settle_time, t.dtype) - tol).astype(t.dtype)
 
 
-def safe_sqrt(x: Array) -> Array:
-    """``sqrt`` whose gradient at 0 is 0 (not inf or nan); ``nan`` passes through."""
-    pos = x > 0
-    return jnp.where(pos, jnp.sqrt(jnp.where(pos, x, 1.0)), jnp.where(jnp.isnan(x), x, 0.0))
-
-
 def _wmean(x: Array, w: Array, axis: int) -> Array:
     """Weighted mean along ``axis`` (weights broadcast to ``x``); ``nan`` if no weight."""
     den = jnp.sum(w * jnp.ones_like(x), axis=axis)
@@ -189,8 +176,7 @@ def _wmax(x: Array, w: Array, axis: int) -> Array:
 def _channels_first(x: Array) -> Array:
     """(..., N, C) -> (..., C, N). Most metrics reduce along time with the channels in
     front: XLA-CPU vectorises a reduction over a long minor axis, not over a minor axis
-    of 2 (the transpose fuses into the reduction). Measured: 3x on a bare sum of squares
-    of (N, 2) torques per run; about 10 % on the whole of :func:`summarise`."""
+    of 2 (the transpose fuses into the reduction; docs/performance.md)."""
     return jnp.swapaxes(x, -1, -2)
 
 
@@ -270,9 +256,9 @@ def _torque(traj: Any) -> Array:
 
 def rms_torque(traj: Any, settle_time: Array = 0.0) -> Array:
     """RMS per wheel of ``(T_R, T_L)`` over ``t_k >= settle_time``, N m. Shape (..., 2)."""
-    # Time-major on purpose (unlike the others): reduced channels-first, this sum came out
-    # 1 ulp apart between the 1-device and 4-device programs (XLA split it differently),
-    # which broke the bit-identity across device counts that tests/test_sharding.py checks.
+    # Time-major on purpose (unlike the others): reduced channels-first, XLA splits this
+    # sum differently in the 1-device and 4-device programs (1 ulp apart), breaking the
+    # bit-identity across device counts that tests/test_sharding.py checks.
     w = settle_weights(traj, settle_time)[..., None]
     return safe_sqrt(_wmean(_torque(traj) ** 2, w, axis=-2))
 

@@ -12,7 +12,8 @@ from wmrjax.cli.parsing import (
     number,
     program_start,
     run_cli,
+    run_script,
 )
 
 __all__ = ["CliError", "OneLineParser", "floats", "integer", "number", "program_start",
-           "run_cli"]
+           "run_cli", "run_script"]

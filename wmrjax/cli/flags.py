@@ -70,19 +70,22 @@ def controller_from_flags(name: str, *, switch: str | None = None,
                           engine: str | None = None) -> Any:
     """The registry controller ``name`` with the static options the flags give (a flag
     that does not apply to ``name`` is ignored, so ``--ctrl fl,smc --switch tanh`` works).
-    ``ValueError`` naming the flag for a bad value."""
+    ``ValueError`` naming the flag, the value and what is allowed for a bad value."""
     from wmrjax.controllers import get_controller
+    from wmrjax.controllers.fsmc import ENGINES
+    from wmrjax.controllers.switching import SWITCHING_LAWS
 
     given = {"switch": switch, "engine": engine}
+    allowed = {"switch": tuple(SWITCHING_LAWS), "engine": tuple(ENGINES)}
     options = {}
     for flag, (owner, option) in CONTROLLER_FLAGS.items():
-        if owner == name and given[flag] is not None:
-            options[option] = given[flag]
-    try:
-        return get_controller(name, **options)
-    except ValueError as err:
-        flags = ", ".join(f"--{f}" for f in options) or "--ctrl"
-        raise ValueError(f"{flags}: {err}") from None
+        value = given[flag]
+        if value is not None and value not in allowed[flag]:
+            raise ValueError(f"--{flag}={value!r} is not allowed; allowed: "
+                             f"{', '.join(allowed[flag])}")
+        if owner == name and value is not None:
+            options[option] = value
+    return get_controller(name, **options)
 
 
 def gains_from_flags(controller: Any, args: Any, base: Any = None) -> Any:

@@ -8,7 +8,7 @@ import sys
 from typing import Any, NoReturn
 
 __all__ = ["CliError", "OneLineParser", "floats", "integer", "number", "program_start",
-           "run_cli"]
+           "run_cli", "run_script"]
 
 
 class CliError(Exception):
@@ -85,7 +85,8 @@ def floats(option: str, count: tuple[int, ...], positive: bool = False,
 
 
 def run_cli(main: Any, argv: list[str] | None, prog: str) -> int:
-    """Run ``main(argv)``, turning user errors into one line on stderr and status 2."""
+    """Run ``main(argv)``, turning user errors into one line on stderr and status 2;
+    returns the exit status (argparse's own exit, e.g. for ``--help``, included)."""
     try:
         return int(main(argv) or 0)
     except (CliError, ValueError, TypeError) as err:
@@ -94,6 +95,15 @@ def run_cli(main: Any, argv: list[str] | None, prog: str) -> int:
     except KeyboardInterrupt:
         print(f"{prog}: interrupted", file=sys.stderr)
         return 130
+    except SystemExit as exc:  # argparse (OneLineParser) already printed its one line
+        return exc.code if isinstance(exc.code, int) else 2
+
+
+def run_script(main: Any, prog: str) -> int:
+    """A program's ``__main__`` and console script: :func:`program_start` (before JAX
+    starts), then :func:`run_cli` of ``main`` on ``sys.argv``."""
+    program_start()
+    return run_cli(main, None, prog)
 
 
 def program_start() -> None:

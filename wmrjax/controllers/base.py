@@ -23,7 +23,6 @@ from __future__ import annotations
 
 from typing import Any, ClassVar
 
-import jax.numpy as jnp
 import numpy as np
 
 from wmrjax.plant.dynamics import friction_torque, mass_matrix_times, velocity_terms
@@ -38,7 +37,6 @@ class Controller:
     """Base class of controllers (see the module docstring)."""
 
     name: ClassVar[str] = "controller"
-    gains_type: ClassVar[type] = object
     #: Whether the rollout's divergence check applies the position-error bound (an
     #: open-loop controller does not follow the reference, so it must not).
     tracks_reference: ClassVar[bool] = True
@@ -103,8 +101,3 @@ def check_gains(gains: Any, owner: str, strictly_positive: tuple[str, ...],
             )
         if not np.all(np.isfinite(arr)) or np.any(arr <= 0):
             raise ValueError(f"{owner}.{name}={value!r} is not allowed; allowed: finite, > 0")
-
-
-def per_axis(x: Any) -> Array:
-    """Broadcast a gain to shape (2,) (one value per axis)."""
-    return jnp.broadcast_to(jnp.asarray(x), (2,))

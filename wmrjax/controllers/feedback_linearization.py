@@ -37,7 +37,6 @@ class FeedbackLinearization(Controller):
     """Computed-torque controller on the nominal model (see the module docstring)."""
 
     name: ClassVar[str] = "fl"
-    gains_type: ClassVar[type] = FLGains
 
     def default_gains(self) -> FLGains:
         return FLGains()

@@ -74,7 +74,6 @@ class FuzzySlidingModeController(Controller):
     (default: the paper's, Table I)."""
 
     name: ClassVar[str] = "fsmc"
-    gains_type: ClassVar[type] = FSMCGains
     engine: str = "exact"
     filter_ds: bool = True
     rules: MamdaniEngine = dataclasses.field(default_factory=paper_engine)
@@ -111,15 +110,12 @@ class FuzzySlidingModeController(Controller):
         if self.engine == "exact":
             # One engine call per axis, on scalars: under ``vmap`` each call then works on
             # (batch,) arrays. A single call on the (2,) pair becomes (batch, 2) arrays
-            # whose minor dimension of 2 defeats XLA's vectorisation: ~15x slower per
-            # evaluation inside the rollout's scan (tuning/benchmark.py,
-            # docs/performance.md).
+            # whose minor dimension of 2 defeats XLA's vectorisation (docs/performance.md).
             u_f = jnp.stack([self.rules(x_s[i], x_ds[i]) for i in range(2)])
         else:
             # One call on the pair: the smooth engine evaluates its value point by point
             # (the same vectorisation as above) but takes the partial derivatives of both
-            # axes from one evaluation (wmrjax.fuzzy.engine._partials_fn): half the
-            # kernels per step of a gradient.
+            # axes from one evaluation (the package's complex-step partials), not two.
             u_f = self.rules.smooth(x_s, x_ds, temperature=gains.temperature)
         w = -gains.kf * u_f
         torque = sliding_mode_torque(nominal, meas, ref, gains.kp, gains.ki, gains.kd, e, edot, w)

@@ -39,7 +39,6 @@ class OpenLoopTorque(Controller):
     sample time in s returning shape (2,) in N m). The measurement is ignored."""
 
     name: ClassVar[str] = "torque"
-    gains_type: ClassVar[type] = TorqueGains
     tracks_reference: ClassVar[bool] = False
     torque_fn: Callable[[Any], Any] | None = None
 

@@ -57,7 +57,6 @@ class SlidingModeController(Controller):
     """
 
     name: ClassVar[str] = "smc"
-    gains_type: ClassVar[type] = SMCGains
     switch: str = "sign"
     smooth_sign: bool = False
 

@@ -14,17 +14,19 @@ The paper's controller (:mod:`wmrjax.fuzzy.paper`)
     ``paper_engine(and_op="min", implication="min", aggregation="max",
     defuzzification="centroid")``, ``PAPER_RULES``, ``PAPER_RULE_LABELS``, ``LABELS``,
     ``U_MAX`` (= 8/9).
-Smooth variant (:mod:`wmrjax.fuzzy._quadrature`)
-    ``DEFAULT_TEMPERATURE``, ``DOCUMENTED_DEVIATION``.
+Smooth variant (``engine.smooth``)
+    ``DEFAULT_TEMPERATURE`` (0.05, a membership grade) and ``DOCUMENTED_DEVIATION``
+    (temperature -> asserted bound on ``max |smooth - exact|`` for the paper's engine).
 
 Module map: ``sets`` (static set geometry), ``ops`` (exact / smooth min-max algebra),
 ``membership`` (grades of crisp inputs), ``rules`` (rule table, firing, aggregation),
 ``centroid`` (exact defuzzification: structured closed form and general breakpoint
-method), ``smooth`` (the smooth variant's documentation and quadrature fallback),
-``engine``, ``paper``.
+method), ``engine``, ``paper``. Private: ``_smooth`` (the smooth variant: its definition,
+accuracy and derivatives), ``_stacked`` (the same engine in stacked form, for the
+derivatives) and ``_quadrature`` (the smooth centroid without a closed form).
 """
 
-from wmrjax.fuzzy._quadrature import DEFAULT_TEMPERATURE, DOCUMENTED_DEVIATION
+from wmrjax.fuzzy._smooth import DEFAULT_TEMPERATURE, DOCUMENTED_DEVIATION
 from wmrjax.fuzzy.engine import (
     AGGREGATIONS,
     AND_OPS,

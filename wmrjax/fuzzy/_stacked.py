@@ -11,14 +11,13 @@ columns, so every stage is a handful of elementwise ops on whole stacks.
 Why a second formulation: the unrolled code of :mod:`~wmrjax.fuzzy.engine` (one array per
 set and per rule) fuses into a single loop for the forward pass, but its reverse pass has
 thousands of nodes with heavy reuse, which XLA-CPU splits into hundreds of kernels and
-partly recomputes (25-80 ms per gradient of a 1024-point batch, 20-60 s to compile). Here
-the graph has a few dozen nodes whatever the rule count: its gradient compiles in ~2 s and
-takes ~1.5 ms per 1024 points. Its forward pass is slower than the unrolled one (XLA-CPU
-handles the (rows, 1) constant columns poorly: ~5x at 1024 points, ~60x at 1e6), so the
-smooth engine takes its value from the unrolled code; its input partials now come from
-the complex step on that code where the closed form applies, and the rest of its
-derivatives from here (see :func:`wmrjax.fuzzy.engine._partials_fn`). Here is also the
-independent formulation the complex step is tested against. With the exact ops it
+partly recomputes. Here the graph has a few dozen nodes whatever the rule count, so its
+derivatives compile and run quickly. Its forward pass is slower than the unrolled one
+(XLA-CPU handles the (rows, 1) constant columns poorly), so the smooth engine takes its
+value from the unrolled code, its input partials from the complex step on that code where
+the closed form applies, and the rest of its derivatives from here
+(:func:`wmrjax.fuzzy._smooth.partials_fn`; timings in docs/performance.md). Here is also
+the independent formulation the complex step is tested against. With the exact ops it
 reproduces the exact engine (tested).
 
 ``stacked_output(engine, xs, ops, quad_cells) -> Array`` (shape ``(N,)``)
@@ -34,8 +33,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from wmrjax.fuzzy.centroid import safe_ratio, structured_plan
+from wmrjax.fuzzy._quadrature import quadrature_stacked
+from wmrjax.fuzzy.centroid import safe_ratio, set_peaks, structured_plan
 from wmrjax.fuzzy.membership import ramp_scale
+from wmrjax.fuzzy.rules import halving_reduce
 from wmrjax.fuzzy.sets import FuzzyVariable
 
 __all__ = ["stacked_output"]
@@ -148,26 +149,12 @@ def slots(rules: tuple, sizes: tuple[int, ...], n_out: int) -> tuple[np.ndarray,
 def take_rows(x: Array, idx: Any, axis: int = 0) -> Array:
     """``x[idx]`` along ``axis`` for static indices.
 
-    A plain ``jnp.take`` (an XLA gather): measured faster here, forward and reverse, than
-    a one-hot matmul (1.5x) or static slices + concatenate (6x, whose transposes are pads).
-    For the rows of the levels (a few per output set) this still holds within noise; for
-    the grades, which feed many slots, see :func:`_strengths`.
+    A plain ``jnp.take`` (an XLA gather): faster here, forward and reverse, than a one-hot
+    matmul or static slices + concatenate (whose transposes are pads). That holds for the
+    rows of the levels (a few per output set); for the grades, which feed many slots, see
+    :func:`_strengths`.
     """
     return jnp.take(x, np.asarray(idx, dtype=int).reshape(-1), axis=axis)
-
-
-def halving_reduce(x: Array, op: Any, axis: int = 1) -> Array:
-    """Reduce a power-of-two axis by pairing slot ``i`` with slot ``i + G/2`` repeatedly.
-
-    The unrolled engine uses the same pairing (:func:`wmrjax.fuzzy.rules.halving_reduce_list`),
-    so both formulations compute the same (non-associative) smooth max.
-    """
-    while x.shape[axis] > 1:
-        h = x.shape[axis] // 2
-        lo = jax.lax.slice_in_dim(x, 0, h, axis=axis)
-        hi = jax.lax.slice_in_dim(x, h, 2 * h, axis=axis)
-        x = op(lo, hi)
-    return jnp.squeeze(x, axis=axis)
 
 
 def _strengths(engine: Any, xs: list[Array], ops: Any) -> tuple[Array, int]:
@@ -177,11 +164,9 @@ def _strengths(engine: Any, xs: list[Array], ops: Any) -> tuple[Array, int]:
     product (:func:`_premise_selectors`, ``(n_out*G, n_k)``), then the slots' premises are
     conjoined elementwise. A gather from the full grid of premises would do the same, but
     XLA fuses the grade formulas into the gather and recomputes them for every slot that
-    reads them, element by element: that gather was ~60 % of the time of the engine's
-    JVP at 64 points (two kernels of ~300 us). The product needs its operand in memory,
-    so the grades are computed once (the whole JVP: ~2.3x less kernel time at 64 points,
-    ~2x faster gradient at 1024). Empty slots have zero rows: both premises are 0 and
-    the zero-preserving conjunction fires exactly 0.
+    reads them, element by element. The product needs its operand in memory, so the
+    grades are computed once. Empty slots have zero rows: both premises are 0 and the
+    zero-preserving conjunction fires exactly 0.
     """
     mus = [_grades(v, x, ops) for v, x in zip(engine.inputs, xs)]
     conj = ops.min_nn if engine.and_op == "min" else (lambda p, q: p * q)
@@ -334,14 +319,12 @@ def _crossing_cells(cells: list, levels: Array) -> tuple[Array, Array]:
 
 def stacked_output(engine: Any, xs: list[Array], ops: Any, quad_cells: int = 64) -> Array:
     """Engine output for flat inputs ``xs`` (each ``(N,)``) with ``ops`` (see module doc)."""
-    from wmrjax.fuzzy._quadrature import quadrature_stacked
-
     w, _g2 = _strengths(engine, xs, ops)
     agg = ops.max_nn if engine.aggregation == "max" else (lambda p, q: p + q)
     levels = halving_reduce(w, agg, axis=1)  # (n_out, N)
     mid = engine.output.midpoint
     if engine.defuzzification == "weighted_average":
-        peaks = jnp.asarray(_col(engine._peaks()), levels.dtype)
+        peaks = jnp.asarray(_col(set_peaks(engine.output)), levels.dtype)
         return safe_ratio(jnp.sum(levels * peaks, axis=0), jnp.sum(levels, axis=0), mid)
     if engine.defuzzification != "centroid":
         raise ValueError(

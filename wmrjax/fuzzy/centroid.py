@@ -59,11 +59,14 @@ from wmrjax.fuzzy.sets import FuzzyVariable, Polyline, poly_eval, polyline_min, 
 
 __all__ = [
     "StructuredPlan",
+    "aggregate_at",
     "general_defuzz",
     "safe_ratio",
+    "set_peaks",
     "structured_centroid",
     "structured_plan",
     "two_overlap",
+    "weighted_average",
 ]
 
 Array = Any
@@ -245,6 +248,26 @@ def safe_ratio(num: Array, den: Array, default: float) -> Array:
     """``num / den`` where ``den > 0``, else ``default`` (NaN-free gradients both ways)."""
     ok = jnp.real(den) > 0  # jnp.real: a no-op on real arrays (complex step: see ops)
     return jnp.where(ok, num / jnp.where(ok, den, jnp.ones_like(den)), default)
+
+
+@functools.lru_cache(maxsize=256)
+def set_peaks(output: FuzzyVariable) -> tuple[float, ...]:
+    """Per output set, the midpoint of its core inside the universe (e.g. 1 for the
+    paper's PB): the point the weighted-average defuzzification gives it."""
+    lo, hi = output.lo, output.hi
+    return tuple(
+        float(np.clip(0.5 * (max(s.b, lo) + min(s.c, hi)), lo, hi)) for s in output.sets
+    )
+
+
+def weighted_average(levels: list[Array], output: FuzzyVariable) -> Array:
+    """``sum_j h_j c_j / sum_j h_j`` with ``h_j`` the aggregated strength of output set
+    ``j`` and ``c_j`` its peak (:func:`set_peaks`); the universe midpoint where no rule
+    fires."""
+    zero = jnp.zeros_like(levels[0])
+    num = sum((lv * p for lv, p in zip(levels, set_peaks(output)) if p != 0.0), zero)
+    den = sum(levels, zero)
+    return safe_ratio(num, den, output.midpoint)
 
 
 def structured_centroid(

@@ -29,15 +29,15 @@ all the code (memberships, rule firing, the closed-form centroid):
     Why piecewise quadratics and not ``sqrt``/``exp`` smoothing (C-infinity): XLA does
     not fuse "expensive" ops (sqrt, rsqrt, divide, exp, log) that have several users. A
     sqrt-smoothed engine needed a division-free rewrite just to fuse its forward pass,
-    and its reverse pass still became ~1150 kernels (24 ms per gradient of a 1024-point
-    batch, 20-40 s to compile). Only add/mul/compare/select here.
+    and its reverse pass still split into a great many kernels (docs/performance.md).
+    Only add/mul/compare/select here.
 
 Complex step: the smooth primitives also take complex arguments, branching on the real
 part, so the engine evaluated at ``x + i h`` (``h`` tiny) carries its exact derivative
 along in the imaginary part: ``Im f(x + i h) / h = f'(x)`` up to ``O(h^2)``, with no
 cancellation (Squire & Trapp 1998). Unlike autodiff, which doubles the graph and shares
 every primal value with its tangent, this keeps the graph of the value, which XLA fuses
-into a few loops; see :func:`wmrjax.fuzzy.engine._partials_fn`.
+into a few loops; see :func:`wmrjax.fuzzy._smooth.partials_fn`.
 
 The temperature is in units of membership grade (and of the shortest ramp length for the
 saturation and for vertical edges), so one value suits any universe.
@@ -142,8 +142,8 @@ class SmoothOps:
         # with c(x) = (tau - x)_+^2 / (4 tau). At a = 0, sigma = |d| = b and everything
         # cancels exactly. Each operand is used twice (not four times as in
         # "a + b - min(a, b)"): in a tree of smooth maxima XLA duplicates shared operands
-        # across kernels in the reverse pass, and that reuse factor compounds per level
-        # (a depth-3 tree went from ~35 ms to well under 1 ms per 1024-point gradient).
+        # across kernels in the reverse pass, and that reuse factor compounds per level of
+        # the tree.
         # The kink of |d| at 0 cancels against c(|d|) whatever the sign convention of
         # d|x|/dx at 0, so jnp.abs is safe here.
         sigma = a + b

@@ -28,14 +28,17 @@ dependent steps, and for the smooth ops the error of a k-fold smooth max grows l
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Sequence
 from typing import Any
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
 __all__ = [
     "aggregate_levels",
+    "halving_reduce",
     "halving_reduce_list",
     "normalize_rules",
     "rule_groups",
@@ -100,8 +103,10 @@ def _to_tuple(a: np.ndarray) -> Any:
     return tuple(_to_tuple(x) for x in a)
 
 
+@functools.lru_cache(maxsize=256)
 def rule_groups(rules: tuple, n_out: int) -> tuple[tuple[tuple[int, ...], ...], ...]:
-    """For each output set, the premise index tuples of the rules concluding it."""
+    """For each output set, the premise index tuples of the rules concluding it (cached:
+    ``rules`` is the engine's nested-tuple table)."""
     arr = np.asarray(rules, dtype=int)
     groups: list[list[tuple[int, ...]]] = [[] for _ in range(n_out)]
     for idx in np.ndindex(arr.shape):
@@ -148,11 +153,26 @@ def rule_strengths(
     return [[fire(idx) for idx in g] for g in groups]
 
 
+def halving_reduce(x: Array, op: Callable, axis: int = 1) -> Array:
+    """Reduce a power-of-two axis of an array by pairing slot ``i`` with slot ``i + G/2``
+    repeatedly (the stacked engine's rule slots, the quadrature's implied sets).
+
+    The unrolled engine uses the same pairing (:func:`halving_reduce_list`), so both
+    formulations compute the same (non-associative) smooth max.
+    """
+    while x.shape[axis] > 1:
+        h = x.shape[axis] // 2
+        lo = jax.lax.slice_in_dim(x, 0, h, axis=axis)
+        hi = jax.lax.slice_in_dim(x, h, 2 * h, axis=axis)
+        x = op(lo, hi)
+    return jnp.squeeze(x, axis=axis)
+
+
 def halving_reduce_list(xs: Sequence[Array], op: Callable, width: int) -> Array | None:
     """Reduce ``xs`` padded with empty slots to ``width`` (a power of two) by pairing
     slot ``i`` with slot ``i + width/2`` repeatedly; an empty slot is the identity.
 
-    This is the pairing of :func:`wmrjax.fuzzy._stacked.halving_reduce` (whose empty slots
+    This is the pairing of :func:`halving_reduce` on the stacked form (whose empty slots
     hold exact zeros, and ``max_nn(x, 0) == x`` exactly), so the unrolled and the stacked
     smooth engines compute the same non-associative smooth max.
     """

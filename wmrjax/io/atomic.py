@@ -9,10 +9,19 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-__all__ = ["atomic_write_bytes", "atomic_write_json", "atomic_write_text", "prepare_out_dir"]
+__all__ = ["atomic_write_bytes", "atomic_write_json", "atomic_write_text", "check_out_dir",
+           "prepare_out_dir"]
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
 
 
 def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> Path:
+    """Write ``data`` to ``path`` atomically, with the permissions a plain ``open`` would
+    give (``0o666`` less the umask; the temporary file starts private)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
@@ -20,6 +29,7 @@ def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> Path:
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
             fh.flush()
+            os.fchmod(fh.fileno(), 0o666 & ~_umask())
             os.fsync(fh.fileno())
         os.replace(tmp, path)
     except BaseException:
@@ -46,15 +56,12 @@ def atomic_write_json(path: str | os.PathLike[str], obj: Any) -> Path:
                              + "\n")
 
 
-def prepare_out_dir(path: str | os.PathLike[str], *, overwrite: bool, resume: bool = False,
-                    marker: str | None = None, create: bool = True) -> Path:
-    """Create an output directory, refusing to reuse a non-empty one.
-
-    A non-empty directory is an error unless ``overwrite`` (files in it get replaced) or
-    ``resume`` (the caller continues its own run there; ``marker`` names a file that must
-    exist for that). ``create=False`` only checks (for the processes of a multi-process
-    run that do not write, and to check before starting JAX).
-    """
+def check_out_dir(path: str | os.PathLike[str], *, overwrite: bool = False,
+                  resume: bool = False, marker: str | None = None) -> Path:
+    """Check an output directory without creating it (pure Python: call it before JAX
+    starts). ``ValueError`` if ``path`` is a file, or a non-empty directory unless
+    ``overwrite`` (its files get replaced) or ``resume`` (the caller continues its own run
+    there; ``marker`` names a file that must exist for that)."""
     out = Path(path)
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {str(out)!r} exists and is not a directory")
@@ -64,9 +71,16 @@ def prepare_out_dir(path: str | os.PathLike[str], *, overwrite: bool, resume: bo
             raise ValueError(f"--resume: {str(out / marker)!r} does not exist; nothing to resume")
     elif non_empty and not overwrite:
         raise ValueError(
-            f"--out {str(out)!r} is not empty; pass --overwrite to replace its files, or "
-            "--resume to continue the run saved there"
+            f"--out {str(out)!r} is not empty; pass --overwrite to replace its files"
+            + (", or --resume to continue the run saved there" if marker else "")
         )
+    return out
+
+
+def prepare_out_dir(path: str | os.PathLike[str], *, overwrite: bool, resume: bool = False,
+                    marker: str | None = None, create: bool = True) -> Path:
+    """:func:`check_out_dir`, then create the directory (unless ``create=False``)."""
+    out = check_out_dir(path, overwrite=overwrite, resume=resume, marker=marker)
     if create:
         out.mkdir(parents=True, exist_ok=True)
     return out

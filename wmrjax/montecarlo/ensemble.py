@@ -11,6 +11,10 @@ realisation's offset (and ``offset0``, a deterministic offset shared by all runs
 
 ``ensemble_terms`` is the same ensemble through :func:`wmrjax.sim.rollout.rollout_terms`: only
 the tuning cost's terms, accumulated in the loop (what the tuner differentiates).
+``inputs`` chooses how the noise and disturbance reach the loop
+(:mod:`wmrjax.uncertainty.inputs`): :class:`~wmrjax.uncertainty.inputs.Drawn` arrays (the
+default, and the only choice for the recorded rollouts) or
+:class:`~wmrjax.uncertainty.inputs.Streamed`, made in the loop.
 """
 
 from __future__ import annotations
@@ -25,10 +29,12 @@ from wmrjax.plant.reference import Reference
 from wmrjax.sim.rollout import DivergenceBound, make_time_grid, rollout, rollout_terms
 from wmrjax.sim.running import RunTerms
 from wmrjax.sim.trajectory import Trajectory
+from wmrjax.uncertainty.inputs import Drawn, Streamed, check_inputs
 
 __all__ = ["ensemble_rollout", "ensemble_terms", "initial_state", "run_one", "run_one_terms"]
 
 DEFAULT_BOUND = DivergenceBound()
+DEFAULT_INPUTS = Drawn()
 
 Array = Any
 
@@ -42,59 +48,62 @@ def initial_state(reference: Reference, offset: Array) -> Array:
 
 def _run(simulate: Any, controller: Any, gains: Any, scenario: Any, key: Array,
          nominal: RobotParams, reference: Reference, *, t_final: float, dt: float,
-         control_period: float | None = None, offset0: Array | None = None,
-         bound: DivergenceBound = DEFAULT_BOUND, checkpoint_every: int | None = None,
-         stream: bool = False) -> Any:
-    """``simulate`` (:func:`rollout` or :func:`rollout_terms`) on the realisation of ``key``;
-    ``stream``: its inputs as an :class:`~wmrjax.uncertainty.streams.InputStream` when the key allows
-    (only :func:`rollout_terms` takes one), else as arrays."""
+         control_period: float | None, offset0: Array | None, bound: DivergenceBound,
+         checkpoint_every: int | None, inputs: Drawn | Streamed) -> Any:
+    """``simulate`` (:func:`rollout` or :func:`rollout_terms`) on the realisation of ``key``,
+    its noise and disturbance as ``inputs`` says (checked by the caller)."""
     grid = make_time_grid(t_final, dt, control_period)
-    drawn = scenario.stream(key, nominal, grid.n_samples, grid.control_period) \
-        if stream else None
-    if drawn is None:
+    if isinstance(inputs, Streamed):
+        plant, offset, stream = scenario.stream(key, nominal, grid.n_samples,
+                                                grid.control_period)
+        arrays: dict[str, Any] = dict(stream=stream)
+    else:
         real = scenario.sample(key, nominal, grid.n_samples, grid.control_period)
         plant, offset = real.plant, real.state_offset
-        inputs: dict[str, Any] = dict(disturbance=real.disturbance,
-                                      measurement_noise=real.measurement_noise)
-    else:
-        plant, offset, streamed = drawn
-        inputs = dict(inputs=streamed)
+        arrays = dict(disturbance=real.disturbance, measurement_noise=real.measurement_noise)
     offset = offset if offset0 is None else offset + offset0
     return simulate(
         controller, gains, plant, reference, nominal, t_final=t_final, dt=dt,
         control_period=control_period, state0=initial_state(reference, offset), bound=bound,
-        checkpoint_every=checkpoint_every, **inputs,
+        checkpoint_every=checkpoint_every, **arrays,
     )
 
 
 def run_one(controller: Any, gains: Any, scenario: Any, key: Array, nominal: RobotParams,
             reference: Reference, *, t_final: float, dt: float,
             control_period: float | None = None, offset0: Array | None = None,
-            bound: DivergenceBound = DEFAULT_BOUND,
-            checkpoint_every: int | None = None) -> Trajectory:
-    """One run of the ensemble: the realisation drawn from ``key``."""
+            bound: DivergenceBound = DEFAULT_BOUND, checkpoint_every: int | None = None,
+            inputs: Drawn = DEFAULT_INPUTS) -> Trajectory:
+    """One run of the ensemble: the realisation drawn from ``key``, recorded.
+
+    ``inputs`` must be :class:`~wmrjax.uncertainty.inputs.Drawn` (the recorded rollout
+    reads its noise and disturbance from arrays; ``Streamed()`` is a ``ValueError``)."""
+    check_inputs(inputs, (Drawn,))
     return _run(rollout, controller, gains, scenario, key, nominal, reference,
                 t_final=t_final, dt=dt, control_period=control_period, offset0=offset0,
-                bound=bound, checkpoint_every=checkpoint_every)
+                bound=bound, checkpoint_every=checkpoint_every, inputs=inputs)
 
 
 def run_one_terms(controller: Any, gains: Any, scenario: Any, key: Array,
                   nominal: RobotParams, reference: Reference, *, t_final: float, dt: float,
                   control_period: float | None = None, offset0: Array | None = None,
                   bound: DivergenceBound = DEFAULT_BOUND,
-                  checkpoint_every: int | None = None, stream: bool = False) -> RunTerms:
+                  checkpoint_every: int | None = None,
+                  inputs: Drawn | Streamed = DEFAULT_INPUTS) -> RunTerms:
     """:func:`run_one` through :func:`~wmrjax.sim.rollout.rollout_terms`: the tuning cost's
     terms of the run, with no per-sample record (same keyword arguments).
 
-    ``stream=True``: the noise and disturbance are made inside the loop, a segment at a
-    time (:meth:`~wmrjax.uncertainty.scenarios.Scenario.stream`), and so is the reference: nothing of
-    size ``N`` exists, and forward-mode memory does not depend on the horizon (rollouts
-    as fast as with the arrays; see :mod:`wmrjax.uncertainty.streams`). With keys
-    :mod:`wmrjax.uncertainty._threefry` cannot slice, the arrays are used.
+    ``inputs=Streamed()``: the noise and disturbance are made inside the loop, a segment
+    at a time (:meth:`~wmrjax.uncertainty.scenarios.Scenario.stream`), and so is the
+    reference: nothing of size ``N`` exists, and forward-mode memory does not depend on
+    the horizon (see :mod:`wmrjax.uncertainty.streams`). It needs Threefry keys under
+    ``jax_threefry_partitionable`` (JAX's default): any other key is a ``ValueError``.
+    ``Drawn()`` (the default): arrays drawn before the loop, any key.
     """
+    check_inputs(inputs)
     return _run(rollout_terms, controller, gains, scenario, key, nominal, reference,
                 t_final=t_final, dt=dt, control_period=control_period, offset0=offset0,
-                bound=bound, checkpoint_every=checkpoint_every, stream=stream)
+                bound=bound, checkpoint_every=checkpoint_every, inputs=inputs)
 
 
 def ensemble_rollout(controller: Any, gains: Any, scenario: Any, keys: Array,
@@ -105,6 +114,7 @@ def ensemble_rollout(controller: Any, gains: Any, scenario: Any, keys: Array,
     :func:`run_one`. Gains, nominal parameters and the reference are shared by all runs.
     """
     make_time_grid(kwargs["t_final"], kwargs["dt"], kwargs.get("control_period"))
+    check_inputs(kwargs.get("inputs", DEFAULT_INPUTS), (Drawn,))
     return jax.vmap(lambda k: run_one(controller, gains, scenario, k, nominal, reference,
                                       **kwargs))(keys)
 
@@ -112,8 +122,9 @@ def ensemble_rollout(controller: Any, gains: Any, scenario: Any, keys: Array,
 def ensemble_terms(controller: Any, gains: Any, scenario: Any, keys: Array,
                    nominal: RobotParams, reference: Reference, **kwargs: Any) -> RunTerms:
     """``vmap`` of :func:`run_one_terms` over ``keys``: batched :class:`RunTerms` (leading
-    axis n), with no per-sample record (``stream=True``: none of the inputs either, so
-    memory independent of the horizon). What the tuner differentiates."""
+    axis n), with no per-sample record (``inputs=Streamed()``: none of the inputs either,
+    so memory independent of the horizon). What the tuner differentiates."""
     make_time_grid(kwargs["t_final"], kwargs["dt"], kwargs.get("control_period"))
+    check_inputs(kwargs.get("inputs", DEFAULT_INPUTS))
     return jax.vmap(lambda k: run_one_terms(controller, gains, scenario, k, nominal,
                                             reference, **kwargs))(keys)

@@ -28,6 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from wmrjax.plant.params import RobotParams
 from wmrjax.pytree import is_concrete, pytree_dataclass, static_field
 
 __all__ = [
@@ -109,10 +110,6 @@ class Reference:
     def model_heading(self, t: Array, a: Array, theta0: Array | None = None) -> Array:
         """Heading consistent with the model (see :func:`model_heading`)."""
         return model_heading(self, t, a, theta0)
-
-
-def _wrap(angle: Array) -> Array:
-    return (angle + jnp.pi) % (2 * jnp.pi) - jnp.pi
 
 
 def model_heading(reference: Reference, t: Array, a: Array, theta0: Array | None = None) -> Array:
@@ -222,8 +219,6 @@ class PaperReference(Reference):
 
 def paper_reference(params: Any = None) -> PaperReference:
     """The paper's reference for robot ``params`` (default :class:`RobotParams`)."""
-    from wmrjax.plant.params import RobotParams
-
     p = RobotParams() if params is None else params
     return PaperReference(A=3.9596 * p.a * p.R / p.l, B=50.0 * p.R)
 

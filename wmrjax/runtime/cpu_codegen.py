@@ -1,29 +1,25 @@
 """XLA-CPU code generation flags for the closed loop, set by the programs at start-up.
 
 ``use_cpu_codegen_flags()`` adds :func:`recommended_flags` to ``XLA_FLAGS`` before JAX
-starts its backends (the command-line programs call it through
-:func:`wmrjax.cli.program_start`, the test suite from its conftest; a notebook may too,
-before its first JAX computation). It changes how XLA compiles for the CPU, not the
-arithmetic (results agree to rounding):
+starts its backends. The command-line programs call it through
+:func:`wmrjax.cli.program_start`; a notebook may too, before its first JAX computation; a
+library user who does nothing gets XLA's defaults (so does the test suite, unless
+``WMRJAX_TEST_CPU_FLAGS=1``). It changes how XLA compiles for the CPU, not the arithmetic
+(results agree to rounding):
 
 * ``--xla_cpu_use_fusion_emitters=false``: XLA-CPU's elemental loop emitter instead of its
   newer fusion emitters. The loop body of a rollout is a handful of fusions with small
   minor dimensions (a ``(batch, 5)`` state, ``(batch, 2)`` torques) that share their
-  ``cos``/``sin``; the newer emitters recompute shared values per output element (the
-  4-stage RK4 written on five components took ~270 us per step at batch 512, against
-  ~60 us with this flag).
+  ``cos``/``sin``; the newer emitters recompute such shared values per output element.
 * ``--xla_cpu_prefer_vector_width=512`` (only where the CPU has AVX-512): LLVM otherwise
   vectorises with 256-bit registers.
 
-Together, on this project's 2-core AVX-512 machine (``docs/performance.md``, same
-sitting): FSMC rollouts at batch 512 per device 5.7 -> 9.3 M steps/s, SMC 7.7 -> 12.9 M,
-the smooth FSMC forward evaluation of the tuner 2.4x faster, the first FSMC gradient
-compiles in 8.7 s instead of 13.2 s. Either flag alone gains little.
+What they gain is measured in ``docs/performance.md``.
 
 A flag is only added when the user has not set it already (their ``XLA_FLAGS`` win), when
 the backends are not running yet (a process keeps the flags it started with), and when
 this jaxlib knows it: XLA aborts the process on an unknown flag, so each combination is
-tried once in a child process (~1 s) and the answer kept, per jaxlib version, in
+tried once in a child process and the answer kept, per jaxlib version, in
 ``~/.cache/wmrjax/xla_cpu_flags.json`` (not kept with ``WMRJAX_CACHE_DIR=off``, see
 :mod:`wmrjax.runtime.cache`). ``WMRJAX_CPU_FLAGS=off`` turns it all off.
 """
@@ -66,6 +62,8 @@ def _backends_started() -> bool:
     if "jax" not in sys.modules:
         return False
     try:
+        # JAX has no public way to ask this without starting the backends
+        # (jax.extend.backend.backends() starts them).
         from jax._src import xla_bridge
 
         return bool(xla_bridge.backends_are_initialized())

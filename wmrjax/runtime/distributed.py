@@ -1,5 +1,5 @@
-"""Several processes (hosts) as one JAX program: ``jax.distributed``, started from options (the command-line flags are
-:func:`wmrjax.cli.flags.add_distributed_arguments`).
+"""Several processes (hosts) as one JAX program: ``jax.distributed``, started from options
+(the command-line flags for them are :func:`wmrjax.cli.flags.add_distributed_arguments`).
 
 Every process runs the same command with the same options plus its own ``--process-id``
 (or ``WMRJAX_PROCESS_ID``)::

@@ -20,8 +20,7 @@ single-device program on each device's slice), nothing here schedules work.
 * :func:`runs_sharded` -- wrap a per-slice function in ``jax.shard_map`` over the runs axis.
 * :func:`cpu_device_per_core` -- on a CPU, one XLA device per core (the command-line
   programs call it at start-up): XLA-CPU runs the closed loop's small per-step kernels on
-  one thread, so a chunk split over one device per core uses every core (1.6-2.4x the
-  Monte-Carlo throughput on this project's 2-core machine).
+  one thread, so a chunk split over one device per core uses every core.
 """
 
 from __future__ import annotations

@@ -27,8 +27,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from wmrjax.analysis.metrics import wrap_angle
 from wmrjax.controllers.base import Controller
+from wmrjax.plant.angles import wrap_angle
 from wmrjax.plant.dynamics import PlantTerms, plant_terms, state_derivative
 from wmrjax.plant.params import RobotParams
 from wmrjax.plant.reference import Reference, heading_nodes, model_heading, model_heading_step
@@ -37,8 +37,8 @@ from wmrjax.sim.running import RunTerms
 from wmrjax.sim.trajectory import Trajectory
 from wmrjax.uncertainty.streams import InputStream
 
-__all__ = ["DivergenceBound", "TimeGrid", "make_time_grid", "rk4_step", "rollout", "rollout_terms",
-           "sqrt_segment", "stream_segment"]
+__all__ = ["DivergenceBound", "TimeGrid", "compiled_loops", "make_time_grid", "rk4_step",
+           "rollout", "rollout_terms", "sqrt_segment", "stream_segment"]
 
 Array = Any
 
@@ -155,7 +155,7 @@ def rollout(
     compilation; the rest is one jitted ``lax.scan``.
     """
     grid = _check(controller, plant, nominal, reference, t_final, dt, control_period, state0,
-                  disturbance, measurement_noise, checkpoint_every)
+                  disturbance, measurement_noise, checkpoint_every, bound)
     return _rollout(controller, gains, plant, reference, plant if nominal is None else nominal,
                     state0, disturbance, measurement_noise, grid, bound, checkpoint_every, True)
 
@@ -175,7 +175,7 @@ def rollout_terms(
     measurement_noise: Array | None = None,
     bound: DivergenceBound = DivergenceBound(),
     checkpoint_every: int | None = None,
-    inputs: InputStream | None = None,
+    stream: InputStream | None = None,
 ) -> RunTerms:
     """The same closed loop as :func:`rollout` (same arguments), returning only the tuning
     cost's terms (:class:`~wmrjax.sim.running.RunTerms`), accumulated inside the loop.
@@ -184,30 +184,38 @@ def rollout_terms(
     carry per segment plus one segment's steps. The terms equal
     ``wmrjax.tune.cost.run_terms(rollout(...))`` to rounding (tested in float64).
 
-    ``inputs``: the realisation's noise and disturbance as an
-    :class:`~wmrjax.uncertainty.streams.InputStream` (:meth:`wmrjax.uncertainty.scenarios.Scenario.stream`), made
-    in the loop a segment at a time (``checkpoint_every`` samples, else
-    :func:`stream_segment`) instead of read from ``(N, ...)`` arrays, and the reference
-    sampled per segment too: then nothing of length N exists, and without
-    ``checkpoint_every`` (e.g. under ``jax.jacfwd``) memory does not depend on the
-    horizon at all (tested). Not together with ``disturbance`` / ``measurement_noise``.
+    ``stream``: the realisation's noise and disturbance as an
+    :class:`~wmrjax.uncertainty.streams.InputStream`
+    (:meth:`wmrjax.uncertainty.scenarios.Scenario.stream`), made in the loop a segment at
+    a time (``checkpoint_every`` samples, else :func:`stream_segment`) instead of read from
+    ``(N, ...)`` arrays, and the reference sampled per segment too: then nothing of length
+    N exists, and without ``checkpoint_every`` (e.g. under ``jax.jacfwd``) memory does not
+    depend on the horizon at all (tested). Not together with ``disturbance`` /
+    ``measurement_noise``.
     """
-    if inputs is not None and (disturbance is not None or measurement_noise is not None):
-        raise ValueError("rollout_terms: pass either inputs= (an InputStream) or the "
+    if stream is not None and (disturbance is not None or measurement_noise is not None):
+        raise ValueError("rollout_terms: pass either stream= (an InputStream) or the "
                          "disturbance / measurement_noise arrays, not both")
-    if inputs is not None and not isinstance(inputs, InputStream):
-        raise TypeError(f"inputs must be a wmrjax.uncertainty.streams.InputStream, got "
-                        f"{type(inputs).__name__}")
+    if stream is not None and not isinstance(stream, InputStream):
+        raise TypeError(f"stream must be a wmrjax.uncertainty.streams.InputStream, got "
+                        f"{type(stream).__name__}")
     grid = _check(controller, plant, nominal, reference, t_final, dt, control_period, state0,
-                  disturbance, measurement_noise, checkpoint_every)
+                  disturbance, measurement_noise, checkpoint_every, bound)
     return _rollout(controller, gains, plant, reference, plant if nominal is None else nominal,
                     state0, disturbance, measurement_noise, grid, bound, checkpoint_every, False,
-                    inputs)
+                    stream)
+
+
+def compiled_loops() -> int:
+    """How many programs the rollout's jitted loop (:func:`rollout` and
+    :func:`rollout_terms`) has compiled in this process: for checks that new gains, plant
+    parameters or seeds (traced values) compile nothing new."""
+    return int(_rollout._cache_size())  # type: ignore[attr-defined]
 
 
 def _check(controller: Any, plant: Any, nominal: Any, reference: Any, t_final: float,
            dt: float, control_period: float | None, state0: Any, disturbance: Any,
-           measurement_noise: Any, checkpoint_every: Any) -> TimeGrid:
+           measurement_noise: Any, checkpoint_every: Any, bound: Any) -> TimeGrid:
     """Validate the static structure and shapes of a rollout's arguments (before any
     compilation) and return the time grid."""
     grid = make_time_grid(t_final, dt, control_period)
@@ -219,6 +227,9 @@ def _check(controller: Any, plant: Any, nominal: Any, reference: Any, t_final: f
         raise TypeError(f"nominal must be a RobotParams, got {type(nominal).__name__}")
     if not isinstance(reference, Reference):
         raise TypeError(f"reference must be a wmrjax Reference, got {type(reference).__name__}")
+    if not isinstance(bound, DivergenceBound):
+        raise TypeError(f"bound must be a wmrjax.sim.rollout.DivergenceBound, got "
+                        f"{type(bound).__name__}")
     for name, arr, width in (("disturbance", disturbance, 2), ("measurement_noise",
                                                               measurement_noise, 5)):
         if arr is not None and tuple(np.shape(arr))[-2:] != (grid.n_samples, width):
@@ -249,7 +260,7 @@ def stream_segment(n: int, target: int = 256) -> int:
     """The divisor of ``n`` closest to ``target`` (on a log scale): the segment length of a
     streamed loop that is not checkpointed. Fixed rather than ~sqrt(n), so the loop's
     memory does not depend on the horizon at all; long enough that each segment's draws
-    are vectorised and its few kernels amortised."""
+    are vectorised and its fixed per-segment cost amortised."""
     return min(_divisors(n), key=lambda d: (abs(math.log(d / target)), d))
 
 
@@ -404,5 +415,5 @@ def _rollout(controller: Controller, gains: Any, plant: RobotParams, reference: 
 def _finish(carry: Any, n: int, tc: float, dtype: Any) -> RunTerms:
     """The :class:`RunTerms` of a loop that accumulated its terms (not ``record``)."""
     final, _, alive, diverged_at, sums = carry
-    return RunTerms(terms=running.finish(sums, n, jnp.asarray(tc, dtype)),
+    return RunTerms(terms=running.finish(sums.total, n, jnp.asarray(tc, dtype)),
                     final_state=final, diverged=~alive, diverged_at=diverged_at)

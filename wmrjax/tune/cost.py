@@ -1,7 +1,8 @@
 """The tuning cost: tracking error, heading error, chattering and effort, per run, and its
 reduction over a batch (mean or CVaR).
 
-Per run (all from :mod:`wmrjax.analysis.metrics`, over the whole horizon)::
+Per run, over the whole horizon (the four terms are defined once, in
+:mod:`wmrjax.sim.running`: summed in the loop or over a recorded trajectory)::
 
     track   = RMS |q_d - q|                                  m
     heading = RMS wrap(theta_model - theta)                   rad   (the model's heading)
@@ -32,6 +33,8 @@ import jax
 import jax.numpy as jnp
 
 from wmrjax.analysis import metrics
+from wmrjax.pytree import pytree_dataclass
+from wmrjax.sim import running
 
 __all__ = ["TERMS", "CostWeights", "reduce_batch", "run_cost", "run_terms"]
 
@@ -39,12 +42,13 @@ Array = Any
 TERMS = ("track", "heading", "chatter", "effort")
 
 
-@dataclasses.dataclass(frozen=True)
+@pytree_dataclass
 class CostWeights:
     """Weights of the normalised terms (dimensionless, >= 0, not all zero).
 
     Defaults: tracking matters most; chattering is what the fuzzy controller is for;
-    heading and effort are kept in view but lightly.
+    heading and effort are kept in view but lightly. A pytree whose leaves are the
+    weights: jitted costs take them as traced arguments, so new weights never recompile.
     """
 
     track: float = 1.0
@@ -56,7 +60,8 @@ class CostWeights:
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
-            if not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(
+                    v) or v < 0:
                 raise ValueError(f"cost weight {f.name}={v!r} is not allowed; allowed: a finite "
                                  "number >= 0")
         if all(getattr(self, t) == 0 for t in TERMS):
@@ -65,18 +70,20 @@ class CostWeights:
 
 
 def run_terms(traj: Any) -> dict[str, Array]:
-    """The raw (unnormalised) terms of each run, shape = the batch shape.
+    """The raw (unnormalised) terms of each run of a recorded trajectory, each of the batch
+    shape (needs N >= 2 samples, for the control period).
 
-    From a recorded trajectory. :func:`wmrjax.sim.rollout.rollout_terms` (and
-    :func:`wmrjax.montecarlo.ensemble.ensemble_terms`, what the tuner differentiates) gives the same
-    terms accumulated inside the loop, without the O(N) record (see :mod:`wmrjax.sim.running`).
+    The contributions and the terms are those :func:`wmrjax.sim.rollout.rollout_terms`
+    accumulates inside the loop (:func:`wmrjax.montecarlo.ensemble.ensemble_terms`, what
+    the tuner differentiates, without the O(N) record): :mod:`wmrjax.sim.running` defines
+    them once, here summed over the record.
     """
-    return {
-        "track": metrics.rms_position_error(traj),
-        "heading": metrics.rms_heading_error(traj, heading="model"),
-        "chatter": metrics.chattering_index(traj),
-        "effort": jnp.mean(metrics.rms_torque(traj), -1),
-    }
+    t = jnp.asarray(traj.t)
+    if t.ndim < 1 or t.shape[-1] < 2:
+        raise ValueError(f"traj.t has shape {t.shape}; allowed: (..., N) with N >= 2 samples")
+    position_error = jnp.asarray(traj.reference.q) - jnp.asarray(traj.state)[..., 0:2]
+    return running.recorded_terms(position_error, metrics.heading_error(traj, heading="model"),
+                                  jnp.asarray(traj.torque), t[..., 1] - t[..., 0])
 
 
 def run_cost(terms: dict[str, Array], diverged: Array, weights: CostWeights,

@@ -1,6 +1,8 @@
 """Uncertainty: scenarios (model errors, torque disturbance, measurement noise, initial
-offsets), their files and built-in registry, and the in-loop streams of their draws."""
+offsets), their files and built-in registry, and how their draws reach the time loop:
+drawn before it (:class:`Drawn`) or streamed inside it (:class:`Streamed`, :class:`InputStream`)."""
 
+from wmrjax.uncertainty.inputs import INPUTS, Drawn, Streamed
 from wmrjax.uncertainty.scenarios import (
     PAPER,
     SCENARIOS,
@@ -14,5 +16,6 @@ from wmrjax.uncertainty.scenarios import (
 )
 from wmrjax.uncertainty.streams import InputStream
 
-__all__ = ["PAPER", "SCENARIOS", "InputStream", "ParamSpread", "Realisation", "Scenario",
-           "get_scenario", "load_scenario", "resolve_scenario", "save_scenario"]
+__all__ = ["INPUTS", "PAPER", "SCENARIOS", "Drawn", "InputStream", "ParamSpread", "Realisation",
+           "Scenario", "Streamed", "get_scenario", "load_scenario", "resolve_scenario",
+           "save_scenario"]

@@ -104,7 +104,7 @@ def band_limited_noise(
     only the block-start states go through a sequential loop (n_ctrl / 64 steps), and the
     outputs are two matrix products. Equal to the sample-by-sample recursion up to rounding
     (tested against ``scipy.signal.lfilter``; in float32 the blocked form is the more
-    accurate of the two, as its sums are shorter), and 2-3x faster on CPU, where the
+    accurate of the two, as its sums are shorter), and faster on CPU, where the
     sample-by-sample loop is bound by its per-step overhead.
     """
     _, _, _, L, gain = filter_design(cutoff, period)

@@ -1,12 +1,12 @@
-"""Gaussian and uniform draws bit-identical to ``jax.random``, several times faster on CPU.
+"""Gaussian and uniform draws bit-identical to ``jax.random``, made by a hash XLA-CPU fuses.
 
 Why: on the CPU backend JAX lowers the Threefry-2x32 hash with its five rounds rolled
 into a loop (to keep compile times short), and XLA then makes one pass over the whole
 output array per round. For the Monte-Carlo scenarios, which draw a few normals per run
 and control sample (millions per chunk), that pass structure made sampling cost as much
-as the closed-loop simulation itself (17-34 ns per 32-bit word against 2-3 ns unrolled on
-this machine). Here the same hash is written out round by round in ``jax.numpy``, so XLA
-fuses it into one loop, and the bits are post-processed exactly as ``jax.random`` does:
+as the closed-loop simulation itself (docs/performance.md). Here the same hash is written
+out round by round in ``jax.numpy``, so XLA fuses it into one loop, and the bits are
+post-processed exactly as ``jax.random`` does:
 
 * :func:`random_bits` equals ``jax.random.bits(key, shape, uint32/uint64)``,
 * :func:`uniform` equals ``jax.random.uniform(key, shape, dtype, minval, maxval)``,
@@ -166,10 +166,9 @@ def normal(key: Array, shape: tuple[int, ...], dtype: Any = float) -> Array:
     iteration of a ``lax.map``. Why: XLA fuses an elementwise producer into its consumer
     and loops over the consumer's shape; for the scenarios' ``(N, 5)`` noise (and the
     ``(N, batch, 5)`` the closed-loop scan reads under ``vmap``) that loop has a minor
-    dimension of 5, which XLA-CPU does not vectorise: hash + erfinv ran ~7x slower than
-    on a flat array (``optimization_barrier`` did not stop the fusion; a loop's output is
-    always materialised). Counters run row-major as in ``jax.random``, so the blocks hold
-    the same elements.
+    dimension of 5, which XLA-CPU does not vectorise (``optimization_barrier`` does not stop
+    the fusion; a loop's output is always materialised). Counters run row-major as in
+    ``jax.random``, so the blocks hold the same elements.
     """
     dtype = _float_dtype(dtype)
     shape = _check_shape(shape)

@@ -65,7 +65,7 @@ bit-identical realisations, and scenarios that share a component give that compo
 all zero are exact zeros (nothing is drawn). Runs of an ensemble use different keys
 (``jax.random.split``), hence independent draws. The Gaussian draws (measurement noise,
 the disturbance filter's input) come from :func:`wmrjax.uncertainty._threefry.normal`: the bits of
-``jax.random.normal``, several times faster on CPU.
+``jax.random.normal``, from a hash XLA-CPU fuses into one loop.
 
 ``sample`` compiles once per (scenario, n_ctrl, control_period) and then runs from the
 cache; inside a caller's ``jit`` / ``vmap`` it is simply traced in.
@@ -73,7 +73,8 @@ cache; inside a caller's ``jit`` / ``vmap`` it is simply traced in.
 ``stream`` gives the same realisation with its noise and disturbance as a
 :class:`~wmrjax.uncertainty.streams.InputStream` that the loop draws a segment at a time (the noise
 bit-identical, the disturbance equal to rounding): no ``(n_ctrl, ...)`` arrays at all,
-which :func:`wmrjax.montecarlo.ensemble.ensemble_terms` uses with ``stream=True``.
+which :func:`wmrjax.montecarlo.ensemble.ensemble_terms` uses with
+``inputs=Streamed()`` (:mod:`wmrjax.uncertainty.inputs`); it needs Threefry keys.
 
 dtype: everything a realisation holds has JAX's default float dtype (float32 unless
 ``jax_enable_x64`` is on).
@@ -147,6 +148,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from wmrjax.plant.params import RobotParams
+from wmrjax.pytree import pytree_dataclass
 from wmrjax.uncertainty import _threefry as threefry
 from wmrjax.uncertainty._filter import band_limited_noise, filter_design, filter_start
 from wmrjax.uncertainty.streams import InputStream
@@ -291,12 +293,7 @@ class ParamSpread:
 
 
 # ------------------------------------------------------------------------- realisation
-@functools.partial(
-    jax.tree_util.register_dataclass,
-    data_fields=["plant", "disturbance", "measurement_noise", "state_offset"],
-    meta_fields=[],
-)
-@dataclasses.dataclass(frozen=True)
+@pytree_dataclass
 class Realisation:
     """One random draw of a scenario (a pytree; a batch has a leading run axis everywhere).
 
@@ -482,12 +479,14 @@ class Scenario:
                 above the Nyquist frequency ``1/(2 Tc)``.
         """
         n_ctrl, period = _check_horizon(n_ctrl, control_period)
-        self._check_cutoff(period)
+        self.check_control_period(period)
         # Compiled once per (scenario, n_ctrl, period): eager calls would otherwise re-trace
         # the filter's scan every time. Inside an outer jit / vmap this simply inlines.
         return _sample_jit(self, key, nominal, n_ctrl, period)
 
-    def _check_cutoff(self, period: float) -> None:
+    def check_control_period(self, period: float) -> None:
+        """``ValueError`` unless the disturbance's cut-off is below the Nyquist frequency
+        ``1/(2 period)`` of the control period ``period`` (s): the one place this is checked."""
         if max(self.disturbance_std) > 0.0 and self.disturbance_cutoff >= 0.5 / period:
             raise ValueError(
                 f"Scenario {self.name!r}: disturbance_cutoff={self.disturbance_cutoff!r} Hz "
@@ -512,19 +511,34 @@ class Scenario:
 
     def stream(
         self, key: jax.Array, nominal: RobotParams, n_ctrl: int, control_period: float
-    ) -> tuple[RobotParams, jax.Array, InputStream] | None:
+    ) -> tuple[RobotParams, jax.Array, InputStream]:
         """The realisation of ``key`` with its noise and disturbance as an
-        :class:`~wmrjax.uncertainty.streams.InputStream` (made inside the loop, a segment at a time) instead
-        of arrays: ``(plant, state_offset, stream)``, the plant and offset bit-identical to
-        :meth:`sample`'s. ``None`` when the key is not one :mod:`wmrjax.uncertainty._threefry` can draw
-        elements from (then use :meth:`sample`)."""
+        :class:`~wmrjax.uncertainty.streams.InputStream` (made inside the loop, a segment at
+        a time) instead of arrays: ``(plant, state_offset, stream)``, the plant and offset
+        bit-identical to :meth:`sample`'s.
+
+        Raises:
+            ValueError: as :meth:`sample`, and when ``key`` is not a Threefry key under
+                ``jax_threefry_partitionable`` (JAX's default): the stream draws single
+                elements of the arrays :meth:`sample` would draw, which only that
+                generator allows (use :meth:`sample` for other keys).
+        """
         n_ctrl, period = _check_horizon(n_ctrl, control_period)
-        self._check_cutoff(period)
+        self.check_control_period(period)
         dtype = jnp.result_type(float)
         keys = dict(zip(_COMPONENTS, jax.random.split(key, len(_COMPONENTS))))
         if not (threefry.supports_elements(keys["measurement"])
                 and threefry.supports_elements(keys["disturbance_band"])):
-            return None
+            config: Any = jax.config  # its flags are dynamic attributes
+            what = (f"a {jax.random.key_impl(key)} key"
+                    if jnp.issubdtype(key.dtype, jax.dtypes.prng_key)
+                    else f"a raw key with jax_default_prng_impl={config.jax_default_prng_impl}")
+            raise ValueError(
+                f"Scenario.stream: {what} under jax_threefry_partitionable="
+                f"{config.jax_threefry_partitionable} cannot be streamed; allowed: Threefry "
+                "keys under jax_threefry_partitionable=True (JAX's default), the only "
+                "generator whose single elements the loop can draw. For other keys draw the "
+                "inputs as arrays (Scenario.sample, inputs=wmrjax.uncertainty.Drawn())")
         plant = self._sample_plant(keys["params"], nominal, dtype)
         offset = _gaussian(keys["offset"], self.initial_offset_std, (), dtype)
         bias = self._disturbance_bias(keys["disturbance_bias"], dtype)
@@ -554,7 +568,7 @@ class Scenario:
         n_ctrl, period = _check_horizon(n_ctrl, control_period)
         if isinstance(n_runs, bool) or not isinstance(n_runs, numbers.Integral) or n_runs < 1:
             raise ValueError(f"n_runs={n_runs!r} must be a Python int >= 1")
-        self._check_cutoff(period)
+        self.check_control_period(period)
         return _sample_ensemble_jit(self, key, nominal, n_ctrl, period, int(n_runs))
 
     def _sample_plant(self, key: jax.Array, nominal: RobotParams, dtype: Any) -> RobotParams:

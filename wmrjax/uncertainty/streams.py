@@ -17,13 +17,13 @@ The rollout also samples the reference a segment at a time and carries the model
 heading, so nothing of length N is left: not checkpointed, the segments have a fixed
 length (:func:`wmrjax.sim.rollout.stream_segment`) and forward-mode memory does not depend on
 the horizon at all; checkpointed (~sqrt(N) segments) it grows as one segment (tested).
-Speed: the same as the pre-drawn arrays for rollouts at batch 16 (SMC and FSMC, 40 s),
-which took reading each segment's draws by index in the layouts they are drawn in
-(:meth:`InputStream.draw_block`); SMC's forward-mode gradient is still 10-30 % slower
-streamed, FSMC's not measurably (docs/performance.md).
-The tuner streams by default (``--inputs stream``). Streams need Threefry keys under
-``jax_threefry_partitionable`` (JAX's default); :meth:`~wmrjax.uncertainty.scenarios.Scenario.stream`
-returns ``None`` otherwise and callers fall back to the arrays.
+Each segment's draws are read by index in the layouts they are drawn in
+(:meth:`InputStream.draw_block`: why, there), so streaming costs about what reading the
+arrays does (docs/performance.md). Callers choose it with
+``inputs=wmrjax.uncertainty.Streamed()`` (:mod:`wmrjax.uncertainty.inputs`); the tuner
+does by default (``--inputs stream``). Streams need Threefry keys under
+``jax_threefry_partitionable`` (JAX's default): for any other key
+:meth:`~wmrjax.uncertainty.scenarios.Scenario.stream` raises ``ValueError``.
 """
 
 from __future__ import annotations
@@ -50,9 +50,9 @@ class InputStream:
     raw Threefry keys), ``noise_std`` (5,), ``bias`` (2,) N m (already drawn), ``band_std``
     (2,) N m, ``bound`` (2,) N m, the filter's output ``gain`` () and initial state ``x0``
     (wheel, state) = (2, 2). Static: which components are drawn (``noise``, ``band``,
-    ``clip``), mirroring the zero components of :meth:`~wmrjax.uncertainty.scenarios.Scenario.sample`
-    (nothing is drawn for a zero magnitude), and the filter's ``cutoff`` (Hz) and
-    ``period`` (s).
+    ``clip``), mirroring the zero components of
+    :meth:`~wmrjax.uncertainty.scenarios.Scenario.sample` (nothing is drawn for a zero
+    magnitude), and the filter's ``cutoff`` (Hz) and ``period`` (s).
     """
 
     noise_key: Array
@@ -100,10 +100,9 @@ class InputStream:
 
         Why these layouts: the draws are drawn flat and filtered a sub-block at a time, so
         they are vectorised (a loop that draws a few numbers per step runs XLA-CPU's small,
-        unvectorised kernels: 1.6-2.4x slower rollouts at batch 8-16, measured). Row-major
-        ``(size, 5)`` / ``(size, 2)`` blocks would make XLA fuse the hash into a
-        reshape/transpose whose minor dimension is 5 or 2, emitted element by element
-        (3-5x slower draws); the loop instead reads each sample by index.
+        unvectorised kernels). Row-major ``(size, 5)`` / ``(size, 2)`` blocks would make XLA
+        fuse the hash into a reshape/transpose whose minor dimension is 5 or 2, emitted
+        element by element; the loop instead reads each sample by index.
         """
         dtype = self.bias.dtype
         b = jnp.asarray(b, jnp.uint32)

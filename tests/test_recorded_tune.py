@@ -1,0 +1,96 @@
+"""The tuner after the library-first move gives the gains it gave before it.
+
+``tests/data/before_layout/*_gains.json`` were written by ``python -m tuning.optimise`` at
+commit 4c1259e (before ``wmrjax.tune`` existed), with the arguments in :data:`RUNS`. The
+same program today, and :func:`wmrjax.tune.tune` in this process, must reach the same
+gains to float rounding.
+"""
+
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from wmrjax.tune import TuneConfig, tune
+
+ROOT = Path(__file__).resolve().parents[1]
+DATA = ROOT / "tests" / "data" / "before_layout"
+
+#: name -> the recorded run's arguments (all float64: rounding is then ~1e-16 per step).
+RUNS = {
+    "opt_fsmc": ["--ctrl", "fsmc", "--iters", "3", "--batch", "4", "--horizon", "2",
+                 "--heldout", "4", "--eval-every", "2", "--x64"],
+    "opt_cma": ["--ctrl", "smc", "--method", "cmaes", "--iters", "2", "--batch", "2",
+                "--popsize", "3", "--horizon", "2", "--heldout", "4", "--x64"],
+    "opt_rand": ["--ctrl", "fl", "--method", "random", "--iters", "2", "--batch", "2",
+                 "--popsize", "3", "--horizon", "2", "--heldout", "4", "--x64"],
+}
+
+
+def _recorded(name):
+    return json.loads((DATA / f"{name}_gains.json").read_text())
+
+
+def _assert_gains_close(got, want, rtol):
+    assert set(got) == set(want)
+    for k in want:
+        np.testing.assert_allclose(np.asarray(got[k], float), np.asarray(want[k], float),
+                                   rtol=rtol, atol=0, err_msg=k)
+
+
+def _program(args, out):
+    env = {**os.environ, "WMRJAX_NO_PROGRESS": "1"}
+    r = subprocess.run([sys.executable, "-m", "tuning.optimise", *args, "--no-plots",
+                        "--out", str(out)], cwd=ROOT, env=env, capture_output=True,
+                       text=True, timeout=900)
+    assert r.returncode == 0, r.stderr
+    return json.loads((out / "gains.json").read_text())
+
+
+@pytest.mark.parametrize("name", sorted(RUNS))
+def test_program_gives_the_recorded_gains_and_held_out_figures(name, tmp_path):
+    want = _recorded(name)
+    got = _program(RUNS[name], tmp_path / name)
+    ctrl = next(iter(want["controllers"]))
+    assert got["controllers"][ctrl]["options"] == want["controllers"][ctrl]["options"]
+    _assert_gains_close(got["controllers"][ctrl]["gains"], want["controllers"][ctrl]["gains"],
+                        rtol=1e-9)
+    for side in ("heldout_before", "heldout_after"):
+        for k, v in want["result"][side].items():
+            assert got["result"][side][k] == pytest.approx(v, rel=1e-9), (side, k)
+    # The configuration recorded is the one recorded before, plus the new keys.
+    old = want["config"]
+    assert {k: got["config"][k] for k in old if k != "init"} == {
+        k: v for k, v in old.items() if k != "init"}
+    assert got["config"]["init"] is None and old["init"] is None
+
+
+def test_library_call_gives_the_recorded_gains():
+    """``tune`` in-process (one device here, two in the recorded program: the batch sums
+    go in another order, so equal to rounding, not to the bit)."""
+    want = _recorded("opt_fsmc")
+    config = TuneConfig.from_dict(want["config"])
+    result = tune(config, progress=False)
+    got = {f.name: getattr(result.gains, f.name) for f in dataclasses.fields(result.gains)}
+    _assert_gains_close(got, want["controllers"]["fsmc"]["gains"], rtol=1e-9)
+    assert result.heldout_after["cost"] == pytest.approx(
+        want["result"]["heldout_after"]["cost"], rel=1e-9)
+
+
+@pytest.mark.slow
+def test_default_fsmc_run_gives_the_recorded_gains(tmp_path):
+    """The main job, ``python -m tuning.optimise --ctrl fsmc`` with its defaults (float32,
+    24 Adam steps over batches of 8 runs of 20 s, 64 held-out runs), as recorded."""
+    want = _recorded("default_fsmc")
+    got = _program(["--ctrl", "fsmc"], tmp_path / "default")
+    # float32 over 24 optimiser steps: rounding grows, but stays far below a real change
+    _assert_gains_close(got["controllers"]["fsmc"]["gains"],
+                        want["controllers"]["fsmc"]["gains"], rtol=1e-5)
+    for side in ("heldout_before", "heldout_after"):
+        assert got["result"][side]["cost"] == pytest.approx(
+            want["result"][side]["cost"], rel=1e-5)

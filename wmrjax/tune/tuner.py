@@ -1,0 +1,285 @@
+"""The compiled pieces of a tuning run: :class:`Tuner`, built from a :class:`TuneConfig`.
+
+Each iteration draws a fresh batch of scenario realisations (keys folded from the seed and
+the iteration number, so a run is reproducible and resumable) and simulates it with
+``vmap``. Training uses the controller's smooth variant (``tanh`` for the sign law, the
+smooth fuzzy engine) at an annealed temperature; every reported evaluation uses the exact
+controller. Held-out realisations come from a key stream never used in training.
+
+Notation: ``z`` is the dict of unconstrained log-gains (:mod:`wmrjax.tune.gain_space`),
+``keys`` an (n, 2) array of raw PRNG keys (one run each), ``norms`` the per-term
+normalisers of the cost (:mod:`wmrjax.tune.cost`).
+
+Devices: the runs of every batch (training batch, held-out set, each black-box
+candidate's batch) are split over ``mesh`` (default
+:func:`wmrjax.runtime.sharding.ensemble_mesh` of ``config.devices``): inside each jitted
+function the keys are padded with copies of the last key to a multiple of the device
+count, each device simulates its slice (``shard_map``), and the per-run outputs are cut
+back to the real runs before the batch cost, its gradient, the terms and the counts. The
+gains agree with a one-device run to rounding (the batch mean is summed in another order),
+and on one device they are the same bits as without a mesh.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import NamedSharding
+from jax.sharding import PartitionSpec as P
+
+from wmrjax.montecarlo.ensemble import ensemble_terms, run_one
+from wmrjax.plant.reference import get_reference
+from wmrjax.runtime.sharding import (
+    AXIS,
+    ensemble_mesh,
+    pad_rows,
+    pad_to_multiple,
+    replicate,
+    runs_sharded,
+)
+from wmrjax.sim.rollout import sqrt_segment
+from wmrjax.tune.config import TuneConfig
+from wmrjax.tune.cost import reduce_batch, run_cost
+from wmrjax.tune.gain_space import gain_space_for
+from wmrjax.uncertainty.inputs import Drawn, Streamed
+
+__all__ = ["Tuner"]
+
+
+class _AtPrecision:
+    """A jitted function that always traces and runs at its run's precision
+    (``jax.enable_x64`` on or off), whatever the caller's default is, with trailing
+    traced arguments ``extra`` (the cost weights and the initial gains) bound."""
+
+    def __init__(self, fn: Any, x64: bool, extra: tuple[Any, ...] = ()) -> None:
+        self.fn, self.x64, self.extra = fn, x64, extra
+
+    def __call__(self, *args: Any) -> Any:
+        with jax.enable_x64(self.x64):
+            return self.fn(*args, *self.extra)
+
+    def lower(self, *args: Any) -> Any:
+        with jax.enable_x64(self.x64):
+            return self.fn.lower(*args, *self.extra)
+
+    def __getattr__(self, name: str) -> Any:  # the jitted function's other attributes
+        return getattr(self.fn, name)
+
+
+class Tuner:
+    """Everything jitted that a tuning run needs (see the module docstring).
+
+    Attributes:
+        config: the :class:`TuneConfig`.
+        controller / train_controller: the exact controller and its smooth variant.
+        space: the :class:`~wmrjax.tune.gain_space.GainSpace` of the tuned gains.
+        template: the initial gains (untuned fields are kept from it).
+        z0: the initial ``z``, replicated on the mesh.
+        grad_mode: ``"reverse"`` or ``"forward"`` (``auto`` resolved).
+
+    Jitted methods: ``value_and_grad(z, keys, temperature, norms)`` ->
+    ``((loss, (terms, n_diverged)), dloss/dz)`` of the smooth training loss;
+    ``eval_terms(z, keys)`` -> per-run ``(terms, diverged)`` of the exact controller;
+    ``heldout_cost(z, norms)``; ``population_cost(zs, keys, norms)`` -> the batch cost of
+    each candidate (leading axis of ``zs``) on the same keys.
+    """
+
+    def __init__(self, config: TuneConfig, mesh: Any = None) -> None:
+        if not isinstance(config, TuneConfig):
+            raise TypeError(f"Tuner needs a TuneConfig, got {type(config).__name__}")
+        self.x64 = config.dtype == "float64"
+        with jax.enable_x64(self.x64):
+            self._build(config, mesh)
+
+    def _build(self, config: TuneConfig, mesh: Any) -> None:
+        self.config = c = config
+        self.mesh = mesh = ensemble_mesh(c.devices, option="devices") if mesh is None else mesh
+        n_dev = int(mesh.size)
+        # Every argument and result is whole on every device of the mesh (the keys are
+        # split inside the functions), so every process can read every result.
+        whole = NamedSharding(mesh, P())
+
+        template = c.controller().default_gains() if c.init is None else c.init
+        # The cost weights and the initial gains (whose untuned fields the runs keep) are
+        # one traced argument, ``fixed``, bound as the last one: runs that differ only in
+        # their values compile the same program (nothing tunable is a closure constant).
+        fixed = replicate((c.weights, template), mesh)
+
+        def jit(fn: Any, n_args: int) -> Any:
+            return _AtPrecision(jax.jit(fn, in_shardings=(whole,) * (n_args + 1),
+                                        out_shardings=whole), self.x64, (fixed,))
+
+        self.controller = c.controller()  # exact: evaluation
+        self.train_controller = self.controller.smooth()
+        self.nominal = c.robot
+        self.reference = get_reference(c.reference, self.nominal)
+        self.scenario = c.scenario
+        self.weights = c.weights
+        self.space = gain_space_for(c.ctrl, self.controller, names=c.tuned)
+        self.template = template
+        # Gains live whole on every device of the mesh, as the optimiser's results do (the
+        # mesh is part of an array's type: host gains would compile a second program).
+        self.replicate = lambda tree: replicate(tree, mesh)
+        self.z0 = self.replicate(self.space.from_gains(template))
+        self.n_samples = c.n_samples
+        kw: dict[str, Any] = dict(t_final=c.horizon, dt=c.dt, control_period=c.control_period)
+        self._grid = kw
+        seed_key = jax.random.PRNGKey(c.seed)
+        self.train_key = jax.random.fold_in(seed_key, 0)
+        self.heldout_keys = jax.random.split(jax.random.fold_in(seed_key, 1), c.heldout)
+        t0, t1 = c.temperature
+        self.t0, self.t1 = t0, t1
+        # Reverse mode through the whole horizon: rematerialise scan segments of ~sqrt(N).
+        seg = sqrt_segment(self.n_samples)
+        inputs = Streamed() if c.inputs == "stream" else Drawn()
+
+        def gains_at(z: Any, temperature: Any, template: Any) -> Any:
+            g = self.space.to_gains(z, template)
+            if hasattr(g, "temperature"):
+                g = dataclasses.replace(g, temperature=temperature)
+            return g
+
+        def terms_of(controller: Any, gains: Any, keys: Any, checkpoint: bool) -> Any:
+            # The terms accumulated in the loop (wmrjax.sim.running): no per-sample record;
+            # with the inputs streamed nothing of length N at all, so forward mode's memory
+            # is flat in the horizon and reverse mode's grows as sqrt(N).
+            rt = ensemble_terms(controller, gains, self.scenario, keys, self.nominal,
+                                self.reference, checkpoint_every=seg if checkpoint else None,
+                                inputs=inputs, **kw)
+            return rt.terms, rt.diverged
+
+        self.gains_at = gains_at
+
+        def split(per_run: Any, keys: Any, *shared: Any) -> Any:
+            """``per_run(*shared, keys)`` with the runs split over the mesh: ``keys`` padded
+            with copies of the last key to a multiple of the device count, each device
+            simulating its slice, and the outputs cut back to the real runs (the padded
+            ones never reach a reduction, nor get a gradient)."""
+            n = int(keys.shape[0])
+            padded = pad_rows(keys, pad_to_multiple(n, n_dev))
+            specs = (*(P() for _ in shared), P(AXIS))
+            out = runs_sharded(per_run, mesh, specs, P(AXIS))(*shared, padded)
+            return jax.tree_util.tree_map(lambda v: v[:n], out)
+
+        def eval_terms(z: Any, keys: Any, fixed: Any) -> Any:
+            def per_run(z: Any, template: Any, keys: Any) -> Any:
+                return terms_of(self.controller, gains_at(z, t1, template), keys, False)
+
+            return split(per_run, keys, z, fixed[1])
+
+        self.eval_terms = jit(eval_terms, 2)
+        n_params = 2 * len(self.space.names)
+        mode = c.grad_mode
+        self.grad_mode = ("forward" if n_params < 4 else "reverse") if mode == "auto" else mode
+
+        def train_loss(z: Any, keys: Any, temperature: Any, norms: Any, fixed: Any) -> Any:
+            checkpoint = self.grad_mode == "reverse"
+
+            def per_run(z: Any, temperature: Any, norms: Any, fixed: Any, keys: Any) -> Any:
+                weights, template = fixed
+                terms, div = terms_of(self.train_controller,
+                                      gains_at(z, temperature, template), keys, checkpoint)
+                return run_cost(terms, div, weights, norms), terms, div
+
+            costs, terms, div = split(per_run, keys, z, temperature, norms, fixed)
+            loss = reduce_batch(costs, c.objective, c.alpha)
+            return loss, ({k: jnp.mean(v) for k, v in terms.items()}, jnp.sum(div))
+
+        #: The training loss alone, unjitted (to time or differentiate it the caller's way).
+        self.train_loss_value = lambda z, keys, temperature, norms: train_loss(
+            z, keys, temperature, norms, (c.weights, template))[0]
+        if self.grad_mode == "reverse":
+            self.value_and_grad = jit(jax.value_and_grad(train_loss, has_aux=True), 4)
+        else:
+            def fwd(z: Any, keys: Any, temperature: Any, norms: Any, fixed: Any) -> Any:
+                def f(zz: Any) -> Any:
+                    loss, aux = train_loss(zz, keys, temperature, norms, fixed)
+                    return loss, (loss, aux)
+
+                jac, (loss, aux) = jax.jacfwd(f, has_aux=True)(z)
+                return (loss, aux), jac
+
+            self.value_and_grad = jit(fwd, 4)
+
+        def heldout_cost(z: Any, norms: Any, fixed: Any) -> Any:
+            terms, div = eval_terms(z, self.heldout_keys, fixed)
+            costs = run_cost(terms, div, fixed[0], norms)
+            return reduce_batch(costs, c.objective, c.alpha), terms, div
+
+        self.heldout_cost = jit(heldout_cost, 2)
+
+        def population_cost(zs: Any, keys: Any, norms: Any, fixed: Any) -> Any:  # ES
+            def per_run(zs: Any, norms: Any, fixed: Any, keys: Any) -> Any:
+                weights, template = fixed
+
+                def one(z: Any) -> Any:  # exact controller
+                    terms, div = terms_of(self.controller, gains_at(z, t1, template), keys,
+                                          False)
+                    return run_cost(terms, div, weights, norms)
+
+                return jax.vmap(one)(zs).T  # (runs, population): runs lead, to be split
+
+            costs = split(per_run, keys, zs, norms, fixed).T  # (population, runs)
+            return jax.vmap(lambda cc: reduce_batch(cc, c.objective, c.alpha))(costs)
+
+        self.population_cost = jit(population_cost, 3)
+
+    def batch_keys(self, iteration: int) -> Any:
+        """The training batch of ``iteration``: ``config.batch`` keys."""
+        with jax.enable_x64(self.x64):
+            return jax.random.split(jax.random.fold_in(self.train_key, iteration),
+                                    self.config.batch)
+
+    def temperature(self, iteration: int) -> float:
+        """The smooth controller's temperature at ``iteration`` (geometric annealing)."""
+        n = max(1, self.config.iters - 1)
+        return float(self.t0 * (self.t1 / self.t0) ** (min(iteration, n) / n))
+
+    def norms(self) -> dict[str, float]:
+        """Batch means of each term for the initial gains (exact controller, batch 0).
+
+        ``ValueError`` if every run of that batch diverges: there is nothing to normalise
+        by, and the initial gains do not keep the loop stable."""
+        terms, div = self.eval_terms(self.z0, self.batch_keys(0))
+        keep = ~np.asarray(div)
+        if not keep.any():
+            raise ValueError("every run of the first batch diverges with the initial gains; "
+                             "start from gains that keep the loop stable (init / --init)")
+        out = {}
+        for k, v in terms.items():
+            m = float(np.mean(np.asarray(v)[keep]))
+            out[k] = m if m > 0 and math.isfinite(m) else 1.0
+        return out
+
+    def heldout_report(self, z: Any, norms: dict[str, float]) -> dict[str, Any]:
+        """Held-out cost, diverged count and each term's mean over the non-diverged runs
+        (exact controller)."""
+        cost, terms, div = self.heldout_cost(self.replicate(z), norms)
+        keep = ~np.asarray(div)
+        rep = {"cost": float(cost), "diverged": int((~keep).sum())}
+        for k, v in terms.items():
+            v = np.asarray(v)[keep]
+            rep[k] = float(np.mean(v)) if v.size else float("nan")
+        return rep
+
+    def final_gains(self, z: Any) -> Any:
+        """The exact controller's gains at ``z``: tuned fields from ``z`` (host float
+        arrays), every other field as in the initial gains."""
+        gains = self.gains_at(z, self.t1, self.template)
+        gains = dataclasses.replace(gains, **{f.name: getattr(self.template, f.name)
+                                              for f in dataclasses.fields(gains)
+                                              if f.name not in self.space.names})
+        return dataclasses.replace(gains, **{n: np.asarray(getattr(gains, n), dtype=float)
+                                             for n in self.space.names})
+
+    def heldout_run(self, gains: Any, index: int = 0) -> Any:
+        """The full trajectory (host arrays) of held-out run ``index`` with ``gains``."""
+        with jax.enable_x64(self.x64):
+            return jax.device_get(run_one(self.controller, gains, self.scenario,
+                                          self.heldout_keys[index], self.nominal,
+                                          self.reference, **self._grid))
