@@ -88,9 +88,17 @@ def test_default_fsmc_run_gives_the_recorded_gains(tmp_path):
     24 Adam steps over batches of 8 runs of 20 s, 64 held-out runs), as recorded."""
     want = _recorded("default_fsmc")
     got = _program(["--ctrl", "fsmc"], tmp_path / "default")
-    # float32 over 24 optimiser steps: rounding grows, but stays far below a real change
-    _assert_gains_close(got["controllers"]["fsmc"]["gains"],
-                        want["controllers"]["fsmc"]["gains"], rtol=1e-5)
+    tuned, before = want["controllers"]["fsmc"]["gains"], want["result"]["initial_gains"]
+    # The job moved the gains by percent (so the comparison below can tell a change of the
+    # job, e.g. its batches, schedule or keys, from rounding) ...
+    moved = max(np.max(np.abs(np.subtract(tuned[k], before[k])) / np.abs(before[k]))
+                for k in ("kp", "ki", "kd", "kf", "g_s", "g_ds"))
+    assert moved > 0.05
+    # ... and float32 rounding (eps 6e-8), carried through 24 Adam steps of reassociated
+    # batch sums (XLA's fusion of the traced weights and plant differs from constants),
+    # moves them by ~1e-5 relative (measured: 1.5e-5 for this program, 3e-5 in-process on
+    # one device): 1e-4 is rounding, a real change is three orders of magnitude larger.
+    _assert_gains_close(got["controllers"]["fsmc"]["gains"], tuned, rtol=1e-4)
     for side in ("heldout_before", "heldout_after"):
         assert got["result"][side]["cost"] == pytest.approx(
             want["result"][side]["cost"], rel=1e-5)

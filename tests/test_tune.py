@@ -115,15 +115,27 @@ def test_defaults_resolve_per_controller_and_round_trip_through_json():
         TuneConfig.from_dict({**d, "colour": "red"})
 
 
-def test_weights_are_traced_so_new_weights_compile_the_same_program():
+def test_tuners_that_differ_only_in_values_share_their_compiled_programs():
+    """Weights, initial gains, plant, seed (training and held-out keys) are traced
+    arguments, not closure constants: a second tuner of the same structure compiles
+    nothing, and the values still reach the programs."""
+    norms = {"track": 1.0, "heading": 1.0, "chatter": 1.0, "effort": 1.0}
     a = Tuner(TuneConfig(**FAST))
-    b = Tuner(TuneConfig(**FAST, weights=CostWeights(chatter=4.0)))
-    args = (a.z0, a.batch_keys(0), 1.0, {"track": 1.0, "heading": 1.0, "chatter": 1.0,
-                                        "effort": 1.0})
+    la = float(a.value_and_grad(a.z0, a.batch_keys(0), 1.0, norms)[0][0])
+    ha = a.heldout_report(a.z0, norms)
+    programs = (a.value_and_grad._cache_size(), a.heldout_cost._cache_size())
+    init = dataclasses.replace(a.template, kp=np.array([20.0, 30.0]))
+    b = Tuner(TuneConfig(**{**FAST, "seed": 7}, weights=CostWeights(chatter=4.0), init=init,
+                         robot=a.nominal.replace(M=9.5)))
+    lb = float(b.value_and_grad(b.z0, b.batch_keys(0), 1.0, norms)[0][0])
+    hb = b.heldout_report(b.z0, norms)
+    assert (b.value_and_grad._cache_size(), b.heldout_cost._cache_size()) == programs
+    assert lb != la and hb["cost"] != ha["cost"]
+    # ... and the same HLO text, whatever the values
+    args = (a.z0, a.batch_keys(0), 1.0, norms)
     assert a.value_and_grad.lower(*args).as_text() == b.value_and_grad.lower(*args).as_text()
-    la = a.value_and_grad(*args)[0][0]
-    lb = b.value_and_grad(*args)[0][0]
-    assert float(la) != float(lb)  # ... and the weights do change the cost
+    # the weights bound into b reach its cost: b's loss with a's inputs is another number
+    assert float(b.value_and_grad(*args)[0][0]) != la
 
 
 def _stop_at(at):

@@ -81,15 +81,10 @@ from IPython.display import Image, Markdown, display
 import wmrjax as W
 from wmrjax.controllers import FuzzySlidingModeController, SlidingModeController
 from wmrjax.montecarlo.ensemble import ensemble_rollout
-from wmrjax.runtime.cache import enable_compilation_cache
 from wmrjax.tune import CostWeights, TuneConfig, tune
 from wmrjax.tune import cost as objective
 from wmrjax.tune.gain_space import gain_space_for
 from wmrjax.uncertainty.scenarios import get_scenario
-
-# The tuner's programs depend on shapes and structure only (the weights are traced), so
-# with the persistent compilation cache the §3 runs reuse the §2 run's compiled code.
-enable_compilation_cache()
 
 plt.rcParams.update({"figure.dpi": 80, "axes.grid": True, "grid.alpha": 0.3})
 P = W.RobotParams()
@@ -247,7 +242,8 @@ display(Markdown("\n".join(lines)))
 #
 # The chattering weight sets the exchange rate between tracking error and torque
 # activity. For each weight the tuner runs again from the default gains (`SMC_RUN` with other
-# weights: the weights are traced, so the compiled programs are the same); the grid's
+# weights and fewer iterations: the tuner's programs depend on its structure only, the
+# weights are traced, so every run reuses the programs §2 compiled); the grid's
 # `(tracking, chattering)` pairs, computed once in §1 on the training keys, give the front of
 # non-dominated gains to compare against. The tuned points are the tuner's held-out figures.
 

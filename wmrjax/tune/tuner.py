@@ -23,6 +23,7 @@ and on one device they are the same bits as without a mesh.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from typing import Any
 
@@ -51,21 +52,143 @@ from wmrjax.uncertainty.inputs import Drawn, Streamed
 __all__ = ["Tuner"]
 
 
-class _AtPrecision:
-    """A jitted function that always traces and runs at its run's precision
-    (``jax.enable_x64`` on or off), whatever the caller's default is, with trailing
-    traced arguments ``extra`` (the cost weights and the initial gains) bound."""
+@dataclasses.dataclass(frozen=True)
+class _Structure:
+    """What a tuning run's compiled programs depend on: static structure only (hashable).
+    Every value that can be tuned, drawn or chosen per run (gains, weights, plant, reference,
+    keys, temperatures, normalisers) is a traced argument instead."""
 
-    def __init__(self, fn: Any, x64: bool, extra: tuple[Any, ...] = ()) -> None:
-        self.fn, self.x64, self.extra = fn, x64, extra
+    controller: Any  # exact: evaluation
+    train_controller: Any  # its smooth variant: training
+    scenario: Any
+    space: Any  # GainSpace
+    t_final: float
+    dt: float
+    control_period: float
+    inputs: Any  # Drawn() | Streamed()
+    segment: int  # scan segment rematerialised by reverse mode
+    objective: str
+    alpha: float
+    grad_mode: str  # "reverse" | "forward"
+    mesh: Any
+
+
+def _gains_at(st: _Structure, z: Any, temperature: Any, template: Any) -> Any:
+    g = st.space.to_gains(z, template)
+    if hasattr(g, "temperature"):
+        g = dataclasses.replace(g, temperature=temperature)
+    return g
+
+
+def _terms_of(st: _Structure, controller: Any, gains: Any, keys: Any, fixed: Any,
+              checkpoint: bool) -> Any:
+    # The terms accumulated in the loop (wmrjax.sim.running): no per-sample record; with
+    # the inputs streamed nothing of length N at all, so forward mode's memory is flat in
+    # the horizon and reverse mode's grows as sqrt(N).
+    rt = ensemble_terms(controller, gains, st.scenario, keys, fixed["nominal"],
+                        fixed["reference"], t_final=st.t_final, dt=st.dt,
+                        control_period=st.control_period,
+                        checkpoint_every=st.segment if checkpoint else None, inputs=st.inputs)
+    return rt.terms, rt.diverged
+
+
+def _split(st: _Structure, per_run: Any, keys: Any, *shared: Any) -> Any:
+    """``per_run(*shared, keys)`` with the runs split over the mesh: ``keys`` padded with
+    copies of the last key to a multiple of the device count, each device simulating its
+    slice, and the outputs cut back to the real runs (the padded ones never reach a
+    reduction, nor get a gradient)."""
+    n = int(keys.shape[0])
+    padded = pad_rows(keys, pad_to_multiple(n, int(st.mesh.size)))
+    specs = (*(P() for _ in shared), P(AXIS))
+    out = runs_sharded(per_run, st.mesh, specs, P(AXIS))(*shared, padded)
+    return jax.tree_util.tree_map(lambda v: v[:n], out)
+
+
+def _eval_terms(st: _Structure, z: Any, keys: Any, fixed: Any) -> Any:
+    def per_run(z: Any, fixed: Any, keys: Any) -> Any:
+        gains = _gains_at(st, z, fixed["t_end"], fixed["template"])
+        return _terms_of(st, st.controller, gains, keys, fixed, False)
+
+    return _split(st, per_run, keys, z, fixed)
+
+
+def _train_loss(st: _Structure, z: Any, keys: Any, temperature: Any, norms: Any,
+                fixed: Any) -> Any:
+    def per_run(z: Any, temperature: Any, norms: Any, fixed: Any, keys: Any) -> Any:
+        gains = _gains_at(st, z, temperature, fixed["template"])
+        terms, div = _terms_of(st, st.train_controller, gains, keys, fixed,
+                               st.grad_mode == "reverse")
+        return run_cost(terms, div, fixed["weights"], norms), terms, div
+
+    costs, terms, div = _split(st, per_run, keys, z, temperature, norms, fixed)
+    loss = reduce_batch(costs, st.objective, st.alpha)
+    return loss, ({k: jnp.mean(v) for k, v in terms.items()}, jnp.sum(div))
+
+
+def _value_and_grad(st: _Structure, z: Any, keys: Any, temperature: Any, norms: Any,
+                    fixed: Any) -> Any:
+    if st.grad_mode == "reverse":
+        return jax.value_and_grad(lambda zz: _train_loss(st, zz, keys, temperature, norms,
+                                                         fixed), has_aux=True)(z)
+
+    def f(zz: Any) -> Any:
+        loss, aux = _train_loss(st, zz, keys, temperature, norms, fixed)
+        return loss, (loss, aux)
+
+    jac, (loss, aux) = jax.jacfwd(f, has_aux=True)(z)
+    return (loss, aux), jac
+
+
+def _heldout_cost(st: _Structure, z: Any, norms: Any, fixed: Any) -> Any:
+    terms, div = _eval_terms(st, z, fixed["heldout_keys"], fixed)
+    costs = run_cost(terms, div, fixed["weights"], norms)
+    return reduce_batch(costs, st.objective, st.alpha), terms, div
+
+
+def _population_cost(st: _Structure, zs: Any, keys: Any, norms: Any, fixed: Any) -> Any:
+    def per_run(zs: Any, norms: Any, fixed: Any, keys: Any) -> Any:
+        def one(z: Any) -> Any:  # exact controller
+            gains = _gains_at(st, z, fixed["t_end"], fixed["template"])
+            terms, div = _terms_of(st, st.controller, gains, keys, fixed, False)
+            return run_cost(terms, div, fixed["weights"], norms)
+
+        return jax.vmap(one)(zs).T  # (runs, population): runs lead, to be split
+
+    costs = _split(st, per_run, keys, zs, norms, fixed).T  # (population, runs)
+    return jax.vmap(lambda cc: reduce_batch(cc, st.objective, st.alpha))(costs)
+
+
+@functools.lru_cache(maxsize=32)
+def _programs(st: _Structure) -> dict[str, Any]:
+    """The jitted programs of a structure, made once per process: two tuners that differ
+    only in values (seed, weights, initial gains, plant, held-out keys) share them."""
+    whole = NamedSharding(st.mesh, P())
+
+    def jit(fn: Any, n_args: int) -> Any:
+        # Every argument and result is whole on every device of the mesh (the keys are
+        # split inside the functions), so every process can read every result.
+        return jax.jit(functools.partial(fn, st), in_shardings=(whole,) * n_args,
+                       out_shardings=whole)
+
+    return {"eval_terms": jit(_eval_terms, 3), "value_and_grad": jit(_value_and_grad, 5),
+            "heldout_cost": jit(_heldout_cost, 3), "population_cost": jit(_population_cost, 4)}
+
+
+class _Bound:
+    """A shared jitted program with this run's traced values (``fixed``) bound as its
+    last argument; it traces and runs at the run's precision (``jax.enable_x64`` on or
+    off), whatever the caller's default is."""
+
+    def __init__(self, fn: Any, x64: bool, fixed: Any) -> None:
+        self.fn, self.x64, self.fixed = fn, x64, fixed
 
     def __call__(self, *args: Any) -> Any:
         with jax.enable_x64(self.x64):
-            return self.fn(*args, *self.extra)
+            return self.fn(*args, self.fixed)
 
     def lower(self, *args: Any) -> Any:
         with jax.enable_x64(self.x64):
-            return self.fn.lower(*args, *self.extra)
+            return self.fn.lower(*args, self.fixed)
 
     def __getattr__(self, name: str) -> Any:  # the jitted function's other attributes
         return getattr(self.fn, name)
@@ -86,7 +209,10 @@ class Tuner:
     ``((loss, (terms, n_diverged)), dloss/dz)`` of the smooth training loss;
     ``eval_terms(z, keys)`` -> per-run ``(terms, diverged)`` of the exact controller;
     ``heldout_cost(z, norms)``; ``population_cost(zs, keys, norms)`` -> the batch cost of
-    each candidate (leading axis of ``zs``) on the same keys.
+    each candidate (leading axis of ``zs``) on the same keys. They are compiled once per
+    structure (controller, scenario, tuned gains, time grid, inputs, objective, gradient
+    mode, mesh) and shared by every tuner of that structure in the process: the weights,
+    initial gains, plant, reference and keys are traced arguments.
     """
 
     def __init__(self, config: TuneConfig, mesh: Any = None) -> None:
@@ -99,21 +225,6 @@ class Tuner:
     def _build(self, config: TuneConfig, mesh: Any) -> None:
         self.config = c = config
         self.mesh = mesh = ensemble_mesh(c.devices, option="devices") if mesh is None else mesh
-        n_dev = int(mesh.size)
-        # Every argument and result is whole on every device of the mesh (the keys are
-        # split inside the functions), so every process can read every result.
-        whole = NamedSharding(mesh, P())
-
-        template = c.controller().default_gains() if c.init is None else c.init
-        # The cost weights and the initial gains (whose untuned fields the runs keep) are
-        # one traced argument, ``fixed``, bound as the last one: runs that differ only in
-        # their values compile the same program (nothing tunable is a closure constant).
-        fixed = replicate((c.weights, template), mesh)
-
-        def jit(fn: Any, n_args: int) -> Any:
-            return _AtPrecision(jax.jit(fn, in_shardings=(whole,) * (n_args + 1),
-                                        out_shardings=whole), self.x64, (fixed,))
-
         self.controller = c.controller()  # exact: evaluation
         self.train_controller = self.controller.smooth()
         self.nominal = c.robot
@@ -121,113 +232,44 @@ class Tuner:
         self.scenario = c.scenario
         self.weights = c.weights
         self.space = gain_space_for(c.ctrl, self.controller, names=c.tuned)
-        self.template = template
+        self.template = template = self.controller.default_gains() if c.init is None else c.init
         # Gains live whole on every device of the mesh, as the optimiser's results do (the
         # mesh is part of an array's type: host gains would compile a second program).
         self.replicate = lambda tree: replicate(tree, mesh)
         self.z0 = self.replicate(self.space.from_gains(template))
         self.n_samples = c.n_samples
-        kw: dict[str, Any] = dict(t_final=c.horizon, dt=c.dt, control_period=c.control_period)
-        self._grid = kw
+        self._grid: dict[str, Any] = dict(t_final=c.horizon, dt=c.dt,
+                                          control_period=c.control_period)
         seed_key = jax.random.PRNGKey(c.seed)
         self.train_key = jax.random.fold_in(seed_key, 0)
         self.heldout_keys = jax.random.split(jax.random.fold_in(seed_key, 1), c.heldout)
-        t0, t1 = c.temperature
-        self.t0, self.t1 = t0, t1
-        # Reverse mode through the whole horizon: rematerialise scan segments of ~sqrt(N).
-        seg = sqrt_segment(self.n_samples)
-        inputs = Streamed() if c.inputs == "stream" else Drawn()
-
-        def gains_at(z: Any, temperature: Any, template: Any) -> Any:
-            g = self.space.to_gains(z, template)
-            if hasattr(g, "temperature"):
-                g = dataclasses.replace(g, temperature=temperature)
-            return g
-
-        def terms_of(controller: Any, gains: Any, keys: Any, checkpoint: bool) -> Any:
-            # The terms accumulated in the loop (wmrjax.sim.running): no per-sample record;
-            # with the inputs streamed nothing of length N at all, so forward mode's memory
-            # is flat in the horizon and reverse mode's grows as sqrt(N).
-            rt = ensemble_terms(controller, gains, self.scenario, keys, self.nominal,
-                                self.reference, checkpoint_every=seg if checkpoint else None,
-                                inputs=inputs, **kw)
-            return rt.terms, rt.diverged
-
-        self.gains_at = gains_at
-
-        def split(per_run: Any, keys: Any, *shared: Any) -> Any:
-            """``per_run(*shared, keys)`` with the runs split over the mesh: ``keys`` padded
-            with copies of the last key to a multiple of the device count, each device
-            simulating its slice, and the outputs cut back to the real runs (the padded
-            ones never reach a reduction, nor get a gradient)."""
-            n = int(keys.shape[0])
-            padded = pad_rows(keys, pad_to_multiple(n, n_dev))
-            specs = (*(P() for _ in shared), P(AXIS))
-            out = runs_sharded(per_run, mesh, specs, P(AXIS))(*shared, padded)
-            return jax.tree_util.tree_map(lambda v: v[:n], out)
-
-        def eval_terms(z: Any, keys: Any, fixed: Any) -> Any:
-            def per_run(z: Any, template: Any, keys: Any) -> Any:
-                return terms_of(self.controller, gains_at(z, t1, template), keys, False)
-
-            return split(per_run, keys, z, fixed[1])
-
-        self.eval_terms = jit(eval_terms, 2)
+        self.t0, self.t1 = c.temperature
         n_params = 2 * len(self.space.names)
         mode = c.grad_mode
         self.grad_mode = ("forward" if n_params < 4 else "reverse") if mode == "auto" else mode
-
-        def train_loss(z: Any, keys: Any, temperature: Any, norms: Any, fixed: Any) -> Any:
-            checkpoint = self.grad_mode == "reverse"
-
-            def per_run(z: Any, temperature: Any, norms: Any, fixed: Any, keys: Any) -> Any:
-                weights, template = fixed
-                terms, div = terms_of(self.train_controller,
-                                      gains_at(z, temperature, template), keys, checkpoint)
-                return run_cost(terms, div, weights, norms), terms, div
-
-            costs, terms, div = split(per_run, keys, z, temperature, norms, fixed)
-            loss = reduce_batch(costs, c.objective, c.alpha)
-            return loss, ({k: jnp.mean(v) for k, v in terms.items()}, jnp.sum(div))
-
+        st = _Structure(
+            controller=self.controller, train_controller=self.train_controller,
+            scenario=self.scenario, space=self.space, t_final=c.horizon, dt=c.dt,
+            control_period=c.control_period,
+            inputs=Streamed() if c.inputs == "stream" else Drawn(),
+            # Reverse mode through the whole horizon: rematerialise segments of ~sqrt(N).
+            segment=sqrt_segment(self.n_samples), objective=c.objective, alpha=c.alpha,
+            grad_mode=self.grad_mode, mesh=mesh)
+        # The run's traced values, bound as the programs' last argument.
+        fixed = self.replicate({
+            "weights": c.weights, "template": template, "t_end": self.t1,
+            "nominal": self.nominal, "reference": self.reference,
+            "heldout_keys": self.heldout_keys})
+        programs = _programs(st)
+        self.eval_terms = _Bound(programs["eval_terms"], self.x64, fixed)
+        self.value_and_grad = _Bound(programs["value_and_grad"], self.x64, fixed)
+        self.heldout_cost = _Bound(programs["heldout_cost"], self.x64, fixed)
+        self.population_cost = _Bound(programs["population_cost"], self.x64, fixed)
         #: The training loss alone, unjitted (to time or differentiate it the caller's way).
-        self.train_loss_value = lambda z, keys, temperature, norms: train_loss(
-            z, keys, temperature, norms, (c.weights, template))[0]
-        if self.grad_mode == "reverse":
-            self.value_and_grad = jit(jax.value_and_grad(train_loss, has_aux=True), 4)
-        else:
-            def fwd(z: Any, keys: Any, temperature: Any, norms: Any, fixed: Any) -> Any:
-                def f(zz: Any) -> Any:
-                    loss, aux = train_loss(zz, keys, temperature, norms, fixed)
-                    return loss, (loss, aux)
-
-                jac, (loss, aux) = jax.jacfwd(f, has_aux=True)(z)
-                return (loss, aux), jac
-
-            self.value_and_grad = jit(fwd, 4)
-
-        def heldout_cost(z: Any, norms: Any, fixed: Any) -> Any:
-            terms, div = eval_terms(z, self.heldout_keys, fixed)
-            costs = run_cost(terms, div, fixed[0], norms)
-            return reduce_batch(costs, c.objective, c.alpha), terms, div
-
-        self.heldout_cost = jit(heldout_cost, 2)
-
-        def population_cost(zs: Any, keys: Any, norms: Any, fixed: Any) -> Any:  # ES
-            def per_run(zs: Any, norms: Any, fixed: Any, keys: Any) -> Any:
-                weights, template = fixed
-
-                def one(z: Any) -> Any:  # exact controller
-                    terms, div = terms_of(self.controller, gains_at(z, t1, template), keys,
-                                          False)
-                    return run_cost(terms, div, weights, norms)
-
-                return jax.vmap(one)(zs).T  # (runs, population): runs lead, to be split
-
-            costs = split(per_run, keys, zs, norms, fixed).T  # (population, runs)
-            return jax.vmap(lambda cc: reduce_batch(cc, c.objective, c.alpha))(costs)
-
-        self.population_cost = jit(population_cost, 3)
+        self.train_loss_value = lambda z, keys, temperature, norms: _train_loss(
+            st, z, keys, temperature, norms, fixed)[0]
+        self.gains_at = lambda z, temperature, template: _gains_at(st, z, temperature,
+                                                                   template)
 
     def batch_keys(self, iteration: int) -> Any:
         """The training batch of ``iteration``: ``config.batch`` keys."""
