@@ -68,6 +68,18 @@ def test_program_gives_the_recorded_gains_and_held_out_figures(name, tmp_path):
     assert {k: got["config"][k] for k in old if k != "init"} == {
         k: v for k, v in old.items() if k != "init"}
     assert got["config"]["init"] is None and old["init"] is None
+    if name == "opt_fsmc":  # and the optimiser took the same steps
+        import csv
+
+        def rows(path):
+            return list(csv.DictReader(path.read_text().splitlines()))
+
+        new, was = rows(tmp_path / name / "history.csv"), rows(DATA / "opt_fsmc_history.csv")
+        assert [r["iteration"] for r in new] == [r["iteration"] for r in was]
+        for r_new, r_was in zip(new, was):
+            for k in r_was:
+                if k != "wall_s":
+                    assert float(r_new[k]) == pytest.approx(float(r_was[k]), rel=1e-8), k
 
 
 def test_library_call_gives_the_recorded_gains():
