@@ -184,6 +184,13 @@ def test_bad_options(argv, match):
         _config(*argv)
 
 
+def test_ctrl_is_required_unless_resuming(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "tuning.optimise", "--out", str(tmp_path / "x")],
+                       cwd=ROOT, capture_output=True, text=True)
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and "--ctrl is required" in r.stderr
+    assert not (tmp_path / "x").exists()
+
+
 def test_bad_option_via_cli_is_one_line_exit_2(tmp_path):
     r = subprocess.run([sys.executable, "-m", "tuning.optimise", "--ctrl", "fl", "--iters", "0",
                         "--out", str(tmp_path / "x")], cwd=ROOT, capture_output=True, text=True)
@@ -218,6 +225,14 @@ def test_sigint_stops_cleanly_after_saving(tmp_path):
     state, _ = load_checkpoint(out / "checkpoint.npz")
     assert state["iteration"] >= 1
     assert not (out / "gains.json").exists()
+    # the command it prints continues the run as it is, with no other option
+    again = err.rsplit("continue with: ", 1)[1].splitlines()[0].split()
+    assert again[:3] == [sys.executable.rsplit("/", 1)[-1], "-m", "tuning.optimise"] or \
+        again[:3] == ["python", "-m", "tuning.optimise"]
+    r = subprocess.run([sys.executable, *again[1:]], cwd=ROOT, env=env, capture_output=True,
+                       text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    assert (out / "gains.json").exists()
 
 
 def test_random_search_keeps_its_incumbent_on_common_keys(tmp_path):

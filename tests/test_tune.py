@@ -95,6 +95,12 @@ def test_bad_fields_are_one_error_naming_the_field(change, field):
     assert err.value.for_flag().startswith("--" + field.replace("_", "-"))
 
 
+def test_a_single_adam_iteration_runs():
+    """One iteration: the warm-up takes it, and the schedule still has a cosine part."""
+    result = tune(TuneConfig(**{**FAST, "iters": 1}), progress=False)
+    assert len(result.history) == 1 and result.rollouts == FAST["batch"]
+
+
 def test_bad_weights_name_the_weight():
     with pytest.raises(ValueError, match="cost weight chatter"):
         TuneConfig(ctrl="fl", weights={"chatter": -1.0})

@@ -32,7 +32,8 @@ PROG = "python -m tuning.optimise"
 
 def build_parser() -> OneLineParser:
     p = OneLineParser(prog=PROG, description="Tune controller gains against a noisy ensemble.")
-    p.add_argument("--ctrl", required=True, help="controller to tune: fl, smc or fsmc")
+    p.add_argument("--ctrl", default=None, help="controller to tune: fl, smc or fsmc "
+                   "(required, except with --resume: the saved run's)")
     p.add_argument("--switch", default="sign", help="SMC switching law evaluated (sign, "
                    "saturation, tanh) [sign]")
     p.add_argument("--scenario", default="paper", help="scenario name or TOML/JSON file [paper]")
@@ -139,6 +140,9 @@ def main(argv: list[str] | None = None) -> int:
         record, _ = load_checkpoint(out / CHECKPOINT)
         config = TuneConfig.from_dict(record["config"]).replace(devices=args.devices)
     else:
+        if args.ctrl is None:
+            raise CliError("--ctrl is required (fl, smc or fsmc), unless --resume continues "
+                           "a saved run")
         config = config_from_args(args)
         check_out_dir(out, overwrite=args.overwrite)
     distributed.initialize(dist)  # before any JAX computation

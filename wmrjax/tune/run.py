@@ -168,9 +168,11 @@ def _adam(tuner: Tuner, state: _State, save: Any, bar: Any) -> None:
 
     c = tuner.config
     rec = state.record
+    warmup = max(1, c.iters // 10)
+    # optax counts the warm-up inside decay_steps and needs a cosine part of >= 1 step
     schedule = optax.warmup_cosine_decay_schedule(
-        init_value=c.lr / 10, peak_value=c.lr, warmup_steps=max(1, c.iters // 10),
-        decay_steps=c.iters, end_value=c.lr / 10)
+        init_value=c.lr / 10, peak_value=c.lr, warmup_steps=warmup,
+        decay_steps=max(c.iters, warmup + 1), end_value=c.lr / 10)
     optimiser = optax.chain(optax.zero_nans(), optax.clip_by_global_norm(1.0),
                             optax.adam(schedule))
     z = tuner.replicate({k: jnp.asarray(v) for k, v in state.z.items()})
