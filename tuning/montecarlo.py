@@ -347,7 +347,7 @@ def cli(argv: list[str] | None = None) -> int:
 
 
 def script() -> int:
-    """``python -m tuning.montecarlo`` and the ``wmrjax-montecarlo`` console script: the programs\'
+    """``python -m tuning.montecarlo`` and the ``wmrjax-montecarlo`` console script: the programs'
     start-up (devices, XLA flags; before JAX starts), then :func:`cli`."""
     return run_script(main, PROG)
 

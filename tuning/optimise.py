@@ -122,19 +122,16 @@ def config_from_args(args: Any) -> Any:
 
 def main(argv: list[str] | None = None) -> int:
     from wmrjax.cli.flags import distributed_options
-    from wmrjax.io import check_out_dir
     from wmrjax.runtime import distributed
-    from wmrjax.tune.checkpoint import CHECKPOINT, LEGACY, load_checkpoint
+    from wmrjax.tune.checkpoint import CHECKPOINT, load_checkpoint
+    from wmrjax.tune.run import check_run_folder
 
     args = build_parser().parse_args(argv)
     dist = distributed_options(args)
     out = Path(args.out)
     # Everything is checked before JAX starts (and before jax.distributed connects).
     if args.resume:
-        if not (out / CHECKPOINT).exists() and (out / LEGACY).exists():
-            raise CliError(f"{str(out / LEGACY)!r} is a pickled checkpoint of an earlier "
-                           "version, which can run code; it is not loaded (start again)")
-        check_out_dir(out, resume=True, marker=CHECKPOINT)
+        check_run_folder(out, resume=True)
         from wmrjax.tune import TuneConfig
 
         record, _ = load_checkpoint(out / CHECKPOINT)
@@ -144,7 +141,7 @@ def main(argv: list[str] | None = None) -> int:
             raise CliError("--ctrl is required (fl, smc or fsmc), unless --resume continues "
                            "a saved run")
         config = config_from_args(args)
-        check_out_dir(out, overwrite=args.overwrite)
+        check_run_folder(out, overwrite=args.overwrite)
     distributed.initialize(dist)  # before any JAX computation
     from wmrjax.runtime.cache import enable_compilation_cache
     from wmrjax.runtime.sharding import device_summary, ensemble_mesh
@@ -183,7 +180,7 @@ def cli(argv: list[str] | None = None) -> int:
 
 
 def script() -> int:
-    """``python -m tuning.optimise`` and the ``wmrjax-optimise`` console script: the programs\'
+    """``python -m tuning.optimise`` and the ``wmrjax-optimise`` console script: the programs'
     start-up (devices, XLA flags; before JAX starts), then :func:`cli`."""
     return run_script(main, PROG)
 

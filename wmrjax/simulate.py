@@ -112,7 +112,7 @@ def cli(argv: list[str] | None = None) -> int:
 
 
 def script() -> int:
-    """``python -m wmrjax.simulate`` and the ``wmrjax-simulate`` console script: the programs\'
+    """``python -m wmrjax.simulate`` and the ``wmrjax-simulate`` console script: the programs'
     start-up (devices, XLA flags; before JAX starts), then :func:`cli`."""
     return run_script(main, PROG)
 

@@ -46,7 +46,7 @@ from wmrjax.tune.checkpoint import CHECKPOINT, LEGACY, load_checkpoint, save_che
 from wmrjax.tune.config import TuneConfig
 from wmrjax.tune.tuner import Tuner
 
-__all__ = ["Interrupted", "TuneResult", "tune"]
+__all__ = ["Interrupted", "TuneResult", "check_run_folder", "tune"]
 
 
 class Interrupted(KeyboardInterrupt):
@@ -327,6 +327,20 @@ def write_run(out: Path, result: TuneResult, tuner: Tuner, *, plots: bool = True
 
 
 # ---------------------------------------------------------------------------------- tune
+def check_run_folder(out: str | os.PathLike[str], *, resume: bool = False,
+                     overwrite: bool = False) -> Path:
+    """Check a run folder without creating it (pure Python: before JAX starts).
+
+    ``ValueError`` (one line) for a file, a non-empty folder without ``overwrite`` or
+    ``resume``, nothing to resume, or a pickled checkpoint of an earlier version (never
+    loaded: unpickling can run code)."""
+    path = Path(out)
+    if resume and not (path / CHECKPOINT).exists() and (path / LEGACY).exists():
+        raise ValueError(f"{str(path / LEGACY)!r} is a pickled checkpoint of an earlier "
+                         "version, which can run code; it is not loaded (start again)")
+    return check_out_dir(path, overwrite=overwrite, resume=resume, marker=CHECKPOINT)
+
+
 def tune(config: TuneConfig, *, out: str | os.PathLike[str] | None = None,
          resume: bool = False, progress: bool = True, plots: bool = True,
          overwrite: bool = False, mesh: Any = None) -> TuneResult:
@@ -353,10 +367,7 @@ def tune(config: TuneConfig, *, out: str | os.PathLike[str] | None = None,
     if resume and path is None:
         raise ValueError("resume=True needs out= (the folder of the run to continue)")
     if path is not None:
-        if resume and not (path / CHECKPOINT).exists() and (path / LEGACY).exists():
-            raise ValueError(f"{str(path / LEGACY)!r} is a pickled checkpoint of an earlier "
-                             "version, which can run code; it is not loaded (start again)")
-        check_out_dir(path, overwrite=overwrite, resume=resume, marker=CHECKPOINT)
+        check_run_folder(path, resume=resume, overwrite=overwrite)
     with jax.enable_x64(config.dtype == "float64"):
         return _tune(config, path, resume, progress, plots, overwrite, mesh)
 

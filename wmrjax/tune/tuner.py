@@ -230,7 +230,6 @@ class Tuner:
         self.nominal = c.robot
         self.reference = get_reference(c.reference, self.nominal)
         self.scenario = c.scenario
-        self.weights = c.weights
         self.space = gain_space_for(c.ctrl, self.controller, names=c.tuned)
         self.template = template = self.controller.default_gains() if c.init is None else c.init
         # Gains live whole on every device of the mesh, as the optimiser's results do (the
