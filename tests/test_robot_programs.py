@@ -118,14 +118,28 @@ def test_each_builtin_robot_tracks_its_circle_and_figure_eight_within_its_limits
     from wmrjax.montecarlo import evaluate
     from wmrjax.robots import path_scale
 
+    from wmrjax.sensing import Sensing
+
     robot = builtin_robot(name)
     for ref, size in (("circle", 2.5), ("figure8", 2.0)):
+        # with ideal sensing (the full state plus the scenario's noise): the controller's
+        # own tracking under the robot's limits
         m = evaluate("fsmc", None, "paper", n=2, seed=1, robot=robot, reference=ref,
-                     horizon=12.0).metrics
+                     horizon=12.0, sensing=Sensing()).metrics
         assert not np.any(m["diverged"]), (name, ref)
         assert float(np.max(m["saturated"])) < 0.01, (name, ref)
         assert float(np.max(m["rms_pos_settled"])) < 0.01 * size * path_scale(robot), (
             name, ref, m["rms_pos_settled"])
+    if robot.sensing.ideal:
+        return
+    # with the robot's own sensors and EKF: the controller tracks what it estimates, so
+    # the error is the estimate's (the fixes' few mm to cm) plus the ideal tracking error
+    m = evaluate("fsmc", None, "paper", n=2, seed=1, robot=robot, reference="circle",
+                 horizon=12.0).metrics
+    assert not np.any(m["diverged"]) and float(np.max(m["saturated"])) < 0.01
+    bound = 0.01 * 2.5 * path_scale(robot) + 2 * m["rms_estimate_pos"]
+    assert np.all(m["rms_pos_settled"] < bound), (m["rms_pos_settled"], bound)
+    assert np.all(m["rms_estimate_pos"] < 3 * max(robot.sensing.sensors.fix.std[:2]))
 
 
 def test_a_tuning_configuration_records_its_robot_and_reads_back(tmp_path):

@@ -222,6 +222,52 @@ def bench_rollout(quick: bool, robot: Any = None) -> list[dict[str, Any]]:
     return rows
 
 
+def bench_sensing(quick: bool) -> list[dict[str, Any]]:
+    """What a sensing chain costs: FSMC (exact) batch 64, the cost terms in the loop, the
+    paper's robot at 1 kHz with :data:`wmrjax.sensing.PAPER_REALISTIC`'s sensors, the
+    estimator switched between pass-through, alpha-beta and the EKF; the ideal loop (no
+    chain) beside them. Interleaved, best of 3 each; the ratios are to pass-through with
+    the same sensors (target for the EKF: <= 2)."""
+    from wmrjax.sensing import PAPER_REALISTIC
+
+    t_final = 4.0 if quick else 10.0
+    n, batch = round(t_final / 1e-3), 64
+    controller = get_controller("fsmc", engine="exact")
+    params, ref = W.RobotParams(), W.paper_reference()
+    g = controller.default_gains()
+    keys = jax.random.split(jax.random.PRNGKey(0), batch)
+    q0 = np.asarray(ref.sample(jnp.zeros(1)).q[0])
+    s0 = jnp.array([q0[0] + 0.05, q0[1], 0.0, 0.0, 0.0])
+    chains: dict[str, Any] = {"ideal (no chain)": None}
+    for est in ("passthrough", "alpha-beta", "ekf"):
+        chains[est] = PAPER_REALISTIC.replace(estimator=est)
+
+    def make(sensing: Any) -> Any:
+        def one(key: Any) -> Any:
+            rt = W.rollout_terms(controller, g, params, ref, t_final=t_final, dt=1e-3,
+                                 state0=s0, sensing=sensing, sensor_key=key)
+            return rt.terms["track"]
+        return jax.jit(jax.vmap(one))
+
+    fns = {name: make(s) for name, s in chains.items()}
+    for fn in fns.values():
+        jax.block_until_ready(fn(keys))
+    best = {name: float("inf") for name in fns}
+    for _ in range(3):
+        for name, fn in fns.items():
+            best[name] = min(best[name], _best(lambda fn=fn: fn(keys), 1))
+    rows = []
+    for name, t in best.items():
+        rows.append(_row(f"sensing fsmc batch {batch}: {name}", batch * n / t, "steps/s"))
+    for name in ("alpha-beta", "ekf"):
+        rows.append(_row(f"sensing {name} / pass-through time, same sensors",
+                         best[name] / best["passthrough"], "ratio",
+                         note="target <= 2 for the EKF"))
+    rows.append(_row("sensing pass-through (encoders+gyro+fix) / ideal time",
+                     best["passthrough"] / best["ideal (no chain)"], "ratio"))
+    return rows
+
+
 # (c), (d), (e) ---------------------------------------------------------------------------
 def _tuner(ctrl: str, batch: int, horizon: float, mode: str) -> Any:
     """The tuner of ``python -m tuning.optimise`` with these settings (float32, FSMC with
@@ -332,7 +378,8 @@ def bench_cache(quick: bool) -> list[dict[str, Any]]:
     return rows
 
 
-SECTIONS = {"fuzzy": bench_fuzzy, "rollout": bench_rollout, "gradient": bench_gradient,
+SECTIONS = {"fuzzy": bench_fuzzy, "rollout": bench_rollout, "sensing": bench_sensing,
+            "gradient": bench_gradient,
             "memory": bench_memory, "compile": bench_compile, "cache": bench_cache}
 
 

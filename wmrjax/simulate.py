@@ -15,8 +15,10 @@ A thin program over the library: the options build a controller and its gains
 :func:`wmrjax.io.tables.write_trajectory_csv` (one row per control sample from t = 0,
 columns ``t,X,Y,theta,Xdot,Ydot,T_R,T_L,T_R_cmd,T_L_cmd,saturated,X_d,Y_d,psi_d,``
 ``theta_model`` in SI units, ``T_R,T_L`` the torques the actuators applied and
-``T_R_cmd,T_L_cmd`` those the controller commanded, then the controller's signals, e.g.
-``s_X``) and the figure :func:`wmrjax.plots.trajectory.plot_trajectory`.
+``T_R_cmd,T_L_cmd`` those the controller commanded, then with a sensing chain
+(``--sensors``, ``--estimator``; a real robot's own) its estimate ``X_hat,...,Ydot_hat``,
+then the controller's signals, e.g. ``s_X``) and the figure
+:func:`wmrjax.plots.trajectory.plot_trajectory`.
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ import sys
 from typing import Any
 
 from wmrjax.cli.flags import add_controller_arguments, add_gain_arguments, add_robot_arguments
-from wmrjax.cli.parsing import OneLineParser, floats, run_cli, run_script
+from wmrjax.cli.parsing import OneLineParser, floats, integer, run_cli, run_script
 
 PROG = "python -m wmrjax.simulate"
 
@@ -55,6 +57,8 @@ def build_parser() -> OneLineParser:
     p.add_argument("--control-period", type=float, default=None,
                    help="controller sample period, s, a whole multiple of --dt [the robot's, "
                    "else = dt]")
+    p.add_argument("--seed", type=integer("--seed", 0), default=0,
+                   help="PRNG seed of the sensors' noise (with --sensors other than ideal) [0]")
     p.add_argument("--x64", action="store_true", help="compute in float64 (default float32)")
     p.add_argument("--csv", help="write the run to this CSV file")
     p.add_argument("--plot", help="write a figure (path, errors, torques) to this PNG file")
@@ -123,7 +127,8 @@ def main(argv: list[str] | None = None) -> int:
         state0 = initial_state(reference, jnp.asarray([*args.offset, 0.0, 0.0, 0.0]))
     traj = W.rollout(controller, gains, params, reference, t_final=args.t_final, dt=args.dt,
                      control_period=period, state0=state0, actuators=robot.actuators,
-                     heading_model=args.heading_model)
+                     heading_model=args.heading_model, sensing=robot.sensing,
+                     sensor_key=jax.random.PRNGKey(args.seed))
     print(summary_line(args.ctrl, traj))
     if args.csv:
         from wmrjax.io.tables import write_trajectory_csv

@@ -64,10 +64,12 @@ from wmrjax.sim.running import safe_sqrt
 
 __all__ = [
     "DEFAULT_CUTOFF_HZ",
+    "ESTIMATE_METRIC_DOCS",
     "HEADINGS",
     "METRIC_DOCS",
     "WINDOWS",
     "chattering_index",
+    "estimate_errors",
     "heading_error",
     "high_frequency_power_fraction",
     "max_axis_error",
@@ -119,6 +121,17 @@ METRIC_DOCS: dict[str, str] = {
     "diverged_at": "time of the first divergent sample, s (inf if it never diverged)",
 }
 """One line per :func:`summarise` key: what it is, with units (for CLIs and reports)."""
+
+ESTIMATE_METRIC_DOCS: dict[str, str] = {
+    "rms_estimate_pos": "RMS of |q_hat - q|, the sensing chain's position estimate against "
+                        "the true position, m",
+    "rms_estimate_heading": "RMS of wrap(theta_hat - theta), the estimated heading against "
+                            "the true one, rad",
+    "rms_estimate_speed": "RMS of |qdot_hat - qdot|, the estimated CoM velocity against the "
+                          "true one, m/s",
+}
+"""The keys :func:`summarise` adds after :data:`METRIC_DOCS` when the trajectory has a
+sensing chain's estimate (:mod:`wmrjax.sensing`), with units."""
 
 
 # --------------------------------------------------------------------------- helpers
@@ -197,6 +210,21 @@ def rms_position_error(traj: Any, settle_time: Array = 0.0) -> Array:
     """RMS of the error norm ``|q_d - q|`` over the samples ``t_k >= settle_time``, m. (...)."""
     ms = _wmean(_pos_error_sq(traj), settle_weights(traj, settle_time), axis=-1)
     return safe_sqrt(ms)
+
+
+def estimate_errors(traj: Any) -> dict[str, Array]:
+    """RMS errors of the sensing chain's estimate ``traj.estimate`` against the true state
+    over the whole run: ``{"rms_estimate_pos" (m), "rms_estimate_heading" (rad),
+    "rms_estimate_speed" (m/s)}``, each of the batch shape; ``{}`` when the trajectory has
+    no estimate (ideal sensing)."""
+    if traj.estimate is None:
+        return {}
+    d = jnp.asarray(traj.estimate) - jnp.asarray(traj.state)
+    return {
+        "rms_estimate_pos": safe_sqrt(jnp.mean(jnp.sum(d[..., 0:2] ** 2, -1), -1)),
+        "rms_estimate_heading": safe_sqrt(jnp.mean(wrap_angle(d[..., 2]) ** 2, -1)),
+        "rms_estimate_speed": safe_sqrt(jnp.mean(jnp.sum(d[..., 3:5] ** 2, -1), -1)),
+    }
 
 
 def max_position_error(traj: Any, settle_time: Array = 0.0) -> Array:
@@ -369,7 +397,8 @@ def high_frequency_power_fraction(
 
 def summarise(traj: Any, settle_time: Array = 5.0,
               cutoff_hz: Array = DEFAULT_CUTOFF_HZ) -> dict[str, Array]:
-    """All scalar metrics of a run, keyed as in :data:`METRIC_DOCS` (which gives units).
+    """All scalar metrics of a run, keyed as in :data:`METRIC_DOCS` (which gives units),
+    then, with a sensing chain's estimate, :data:`ESTIMATE_METRIC_DOCS`.
 
     Every value has the trajectory's batch shape (0-d for one run), so ``vmap`` over
     ``summarise`` or a batched trajectory both work. ``settle_time`` (s) applies to the
@@ -399,4 +428,5 @@ def summarise(traj: Any, settle_time: Array = 5.0,
         "saturated": traj.saturated_fraction,
         "diverged": jnp.asarray(traj.diverged),
         "diverged_at": jnp.asarray(traj.diverged_at),
+        **estimate_errors(traj),
     }

@@ -9,7 +9,10 @@
 * :func:`add_robot_arguments`: ``--robot NAME|FILE`` (:func:`robot_from_flags`),
   ``--reference NAME|FILE.csv`` with ``--path-speed`` / ``--path-accel``
   (:func:`reference_from_flags`), ``--anti-windup`` (:func:`with_anti_windup`),
-  ``--heading-model``, ``--any-robot`` (:func:`check_gains_robot`).
+  ``--heading-model``, ``--any-robot`` (:func:`check_gains_robot`);
+* :func:`add_sensing_arguments` (part of the robot flags): ``--sensors ideal|robot|FILE``,
+  ``--estimator``, ``--delay``, ``--hold`` → the robot's :class:`wmrjax.sensing.Sensing`
+  (:func:`sensing_from_flags`, applied by :func:`robot_from_flags`).
 
 A bad value is one line naming the flag, the value and what is allowed (exit status 2).
 """
@@ -25,10 +28,11 @@ from wmrjax.cli.parsing import floats, integer
 from wmrjax.runtime.distributed import ENV, DistributedOptions, resolve
 
 __all__ = ["GAIN_FLAGS", "add_controller_arguments", "add_distributed_arguments",
-           "add_gain_arguments", "add_robot_arguments", "check_gains_robot",
-           "check_reference_flag",
+           "add_gain_arguments", "add_robot_arguments", "add_sensing_arguments",
+           "check_gains_robot", "check_reference_flag",
            "controller_from_flags", "distributed_options", "gains_from_flags",
-           "reference_from_flags", "robot_from_flags", "with_anti_windup"]
+           "reference_from_flags", "robot_from_flags", "sensing_from_flags",
+           "with_anti_windup"]
 
 #: ``--flag``: (field of the gains, help). Units per controller in the help text.
 GAIN_FLAGS: dict[str, tuple[str, str]] = {
@@ -173,16 +177,76 @@ def add_robot_arguments(parser: argparse.ArgumentParser, *, reference: bool = Tr
     if any_robot:
         parser.add_argument("--any-robot", action="store_true",
                             help="use --gains tuned for another robot than --robot")
+    add_sensing_arguments(parser)
+
+
+def add_sensing_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--sensors``, ``--estimator``, ``--delay``, ``--hold``: what the controller sees
+    (:class:`wmrjax.sensing.Sensing`); each changes the robot's own sensing."""
+    from wmrjax.sensing.estimators import ESTIMATORS
+
+    parser.add_argument("--sensors", default="robot",
+                        help="sensors: robot (the robot file's [sensing]; the paper's robot: "
+                        "ideal), ideal (the full state with the scenario's noise), "
+                        "paper-realistic (encoders, gyro, 100 Hz mocap fix, EKF), or a "
+                        "sensing file (.toml/.json with encoders, gyro, fix tables) [robot]")
+    parser.add_argument("--estimator", choices=tuple(ESTIMATORS), default=None,
+                        help="state estimator in the loop (default: the sensing's own; "
+                        "passthrough for the paper's robot)")
+    parser.add_argument("--delay", type=integer("--delay", 0), default=None,
+                        help="measurement delay, whole control samples (default: the "
+                        "sensing's own, 0 for the paper's robot)")
+    parser.add_argument("--hold", type=integer("--hold", 1), default=None,
+                        help="send the torque command every HOLD control samples and hold it "
+                        "(default: the sensing's own, 1)")
+
+
+def sensing_from_flags(args: Any, robot: Any) -> Any:
+    """The :class:`wmrjax.sensing.Sensing` the flags ask for, starting from ``robot``'s (a
+    ``ValueError`` naming the flag)."""
+    from wmrjax.sensing.loop import SENSING_PRESETS, Sensing, load_sensing
+
+    sensing = robot.sensing
+    choice = getattr(args, "sensors", "robot")
+    if choice in SENSING_PRESETS:
+        sensing = SENSING_PRESETS[choice]
+    elif choice != "robot":
+        try:
+            sensing = load_sensing(choice)
+        except (OSError, ValueError) as err:
+            raise ValueError(f"--sensors: {err}") from None
+    changes = {}
+    for flag in ("estimator", "delay", "hold"):
+        value = getattr(args, flag, None)
+        if value is not None:
+            changes[flag] = value
+    try:
+        sensing = Sensing(sensors=sensing.sensors,
+                          estimator=changes.get("estimator", sensing.estimator),
+                          delay=changes.get("delay", sensing.delay),
+                          hold=changes.get("hold", sensing.hold))
+    except ValueError as err:
+        flag = "--estimator" if "estimator" in changes else "--sensors"
+        raise ValueError(f"{flag}: {err}") from None
+    return sensing
 
 
 def robot_from_flags(args: Any) -> Any:
-    """The :class:`wmrjax.robots.Robot` of ``--robot`` (a ``ValueError`` naming the flag)."""
+    """The :class:`wmrjax.robots.Robot` of ``--robot``, with the sensing of ``--sensors``,
+    ``--estimator``, ``--delay``, ``--hold`` (a ``ValueError`` naming the flag)."""
     from wmrjax.robots.select import resolve_robot
 
     try:
-        return resolve_robot(args.robot)
+        robot = resolve_robot(args.robot)
     except ValueError as err:
         raise ValueError(f"--robot: {err}") from None
+    sensing = sensing_from_flags(args, robot)
+    if robot.control_period is not None:
+        try:
+            sensing.check(robot.control_period)
+        except ValueError as err:
+            raise ValueError(f"--sensors: {err}") from None
+    return robot if sensing == robot.sensing else robot.replace(sensing=sensing)
 
 
 def check_reference_flag(args: Any) -> None:

@@ -17,6 +17,8 @@ control sample from t = 0, columns (SI units)::
     theta_model rad   the heading consistent with the model for this reference
                       (wmrjax.plant.reference.model_heading)
 
+then, when a sensing chain was in the loop (``traj.estimate``, :mod:`wmrjax.sensing`),
+``X_hat, Y_hat, theta_hat, Xdot_hat, Ydot_hat``, its estimate of the state (same units),
 followed by the controller's signals (``traj.signals``) in their order; a per-axis signal of
 shape ``(N, 2)`` becomes two columns ``<name>_X, <name>_Y``. Numbers are written with 17
 significant digits, so a float64 value reads back exactly.
@@ -34,11 +36,14 @@ import numpy as np
 
 from wmrjax.io.atomic import atomic_write_text
 
-__all__ = ["TRAJECTORY_COLUMNS", "trajectory_table", "write_csv", "write_trajectory_csv"]
+__all__ = ["ESTIMATE_COLUMNS", "TRAJECTORY_COLUMNS", "trajectory_table", "write_csv",
+           "write_trajectory_csv"]
 
 #: The first columns of :func:`trajectory_table` (the controller's signals follow).
 TRAJECTORY_COLUMNS = ("t", "X", "Y", "theta", "Xdot", "Ydot", "T_R", "T_L", "T_R_cmd",
                       "T_L_cmd", "saturated", "X_d", "Y_d", "psi_d", "theta_model")
+#: The estimate's columns, after :data:`TRAJECTORY_COLUMNS` when a sensing chain ran.
+ESTIMATE_COLUMNS = ("X_hat", "Y_hat", "theta_hat", "Xdot_hat", "Ydot_hat")
 
 
 def trajectory_table(traj: Any) -> tuple[list[str], np.ndarray]:
@@ -54,6 +59,9 @@ def trajectory_table(traj: Any) -> tuple[list[str], np.ndarray]:
         "X_d": traj.reference.q[:, 0], "Y_d": traj.reference.q[:, 1],
         "psi_d": traj.reference.heading, "theta_model": traj.heading_model,
     }
+    if getattr(traj, "estimate", None) is not None:
+        for i, name in enumerate(ESTIMATE_COLUMNS):
+            cols[name] = traj.estimate[:, i]
     for name, sig in traj.signals.items():
         sig = np.asarray(sig)
         if sig.ndim == 2 and sig.shape[1] == 2:

@@ -47,7 +47,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import PartitionSpec as P
 
-from wmrjax.analysis.metrics import METRIC_DOCS, summarise
+from wmrjax.analysis.metrics import ESTIMATE_METRIC_DOCS, METRIC_DOCS, summarise
 from wmrjax.montecarlo.ensemble import ensemble_rollout
 from wmrjax.montecarlo.result import EnsembleResult
 from wmrjax.runtime.sharding import (
@@ -83,9 +83,9 @@ __all__ = [
 DEFAULT_CHUNK = 128
 
 _STATIC = ("controller", "scenario", "t_final", "dt", "control_period", "settle_time", "bound",
-           "actuators", "heading_model", "offset0")
+           "actuators", "heading_model", "offset0", "sensing")
 _SUBSET_STATIC = ("controller", "scenario", "t_final", "dt", "control_period", "bound",
-                  "actuators", "heading_model", "offset0")
+                  "actuators", "heading_model", "offset0", "sensing")
 
 
 def make_keys(seed: int, n: int) -> np.ndarray:
@@ -115,11 +115,12 @@ def _chunk_metrics_impl(gains: Any, keys: Any, nominal: Any, reference: Any, *,
                         controller: Any, scenario: Any, t_final: float, dt: float,
                         control_period: float | None, settle_time: float, bound: Any,
                         actuators: Any = None, heading_model: str = "plant",
-                        offset0: tuple[float, ...] | None = None) -> dict[str, Any]:
+                        offset0: tuple[float, ...] | None = None,
+                        sensing: Any = None) -> dict[str, Any]:
     traj = ensemble_rollout(controller, gains, scenario, keys, nominal, reference,
                             t_final=t_final, dt=dt, control_period=control_period, bound=bound,
                             actuators=actuators, heading_model=heading_model,
-                            offset0=_offset(offset0))
+                            offset0=_offset(offset0), sensing=sensing)
     # Reduce run by run: the metrics then do not depend on the vmap width (chunk size).
     return jax.lax.map(lambda tr: summarise(tr, settle_time), traj)
 
@@ -136,11 +137,11 @@ def _sharded_chunk_impl(gains: Any, keys: Any, nominal: Any, reference: Any, *, 
 def _subset_impl(gains: Any, keys: Any, nominal: Any, reference: Any, *, controller: Any,
                  scenario: Any, t_final: float, dt: float, control_period: float | None,
                  bound: Any, actuators: Any = None, heading_model: str = "plant",
-                 offset0: tuple[float, ...] | None = None) -> Any:
+                 offset0: tuple[float, ...] | None = None, sensing: Any = None) -> Any:
     return ensemble_rollout(controller, gains, scenario, keys, nominal, reference,
                             t_final=t_final, dt=dt, control_period=control_period, bound=bound,
                             actuators=actuators, heading_model=heading_model,
-                            offset0=_offset(offset0))
+                            offset0=_offset(offset0), sensing=sensing)
 
 
 def _offset(offset0: tuple[float, ...] | None) -> Any:
@@ -164,6 +165,11 @@ _chunk_jit = jax.jit(_chunk_metrics_impl, static_argnames=_STATIC)
 # wmrjax.runtime.sharding.shard_runs / replicate), and jit follows their sharding.
 _sharded_chunk_jit = jax.jit(_sharded_chunk_impl, static_argnames=(*_STATIC, "mesh"))
 _subset_jit = jax.jit(_subset_impl, static_argnames=_SUBSET_STATIC)
+
+
+def _sensing(sensing: Any) -> Any:
+    """``None`` for the ideal chain (one compiled program for 'ideal', as the rollout)."""
+    return None if sensing is None or sensing.ideal else sensing
 
 
 def _period(control_period: float | None) -> float | None:
@@ -199,7 +205,7 @@ def make_chunk_fn(controller: Any, scenario: Any, nominal: Any, reference: Any, 
                   t_final: float, dt: float, control_period: float | None = None,
                   settle_time: float = 5.0, bound: Any = None, mesh: Any = None,
                   actuators: Any = None, heading_model: str = "plant",
-                  offset0: Any = None) -> ChunkFunction:
+                  offset0: Any = None, sensing: Any = None) -> ChunkFunction:
     """The jitted ``(gains, keys) -> {metric: (chunk,)}`` of one chunk of runs.
 
     The closed loop is ``vmap``-ed over the keys
@@ -219,7 +225,8 @@ def make_chunk_fn(controller: Any, scenario: Any, nominal: Any, reference: Any, 
         controller=controller, scenario=scenario, t_final=float(t_final), dt=float(dt),
         control_period=_period(control_period), settle_time=float(settle_time),
         bound=DivergenceBound() if bound is None else bound, actuators=actuators,
-        heading_model=heading_model, offset0=static_offset(offset0))
+        heading_model=heading_model, offset0=static_offset(offset0),
+        sensing=_sensing(sensing))
     if mesh is not None:
         static["mesh"] = mesh
         return ChunkFunction(_sharded_chunk_jit, nominal, reference, static)
@@ -254,7 +261,8 @@ def ensemble_metrics(controller: Any, gains: Any, scenario: Any, keys: Any, nomi
                      chunk: int | None = None, bound: Any = None,
                      progress: bool | str = False, devices: int | None = None,
                      mesh: Any = None, actuators: Any = None,
-                     heading_model: str = "plant", offset0: Any = None) -> EnsembleResult:
+                     heading_model: str = "plant", offset0: Any = None,
+                     sensing: Any = None) -> EnsembleResult:
     """Per-run metrics for ``keys`` ((n, 2) raw keys), ``chunk`` runs per compiled call
     (default :data:`DEFAULT_CHUNK` runs per device of the mesh).
 
@@ -283,7 +291,7 @@ def ensemble_metrics(controller: Any, gains: Any, scenario: Any, keys: Any, nomi
     fn = make_chunk_fn(controller, scenario, nominal, reference, t_final=t_final, dt=dt,
                        control_period=control_period, settle_time=settle_time, bound=bound,
                        mesh=mesh, actuators=actuators, heading_model=heading_model,
-                       offset0=offset0)
+                       offset0=offset0, sensing=sensing)
     t0 = time.perf_counter()
     compiled, call = fn.compile(gains, shard_runs(pad_rows(keys[:c], c), mesh))
     compile_s = time.perf_counter() - t0
@@ -316,7 +324,8 @@ def ensemble_metrics(controller: Any, gains: Any, scenario: Any, keys: Any, nomi
             bar.close()
     run_s = time.perf_counter() - t0
     # lax.map returns the dict with sorted keys; use the documented order (METRIC_DOCS).
-    order = [k for k in METRIC_DOCS if k in parts[0]] + sorted(set(parts[0]) - set(METRIC_DOCS))
+    docs = {**METRIC_DOCS, **ESTIMATE_METRIC_DOCS}
+    order = [k for k in docs if k in parts[0]] + sorted(set(parts[0]) - set(docs))
     metrics = {k: np.concatenate([p[k] for p in parts]) for k in order}
     info = device_summary(mesh)
     return EnsembleResult(metrics=metrics, n_runs=n, n_samples=grid.n_samples, chunk=c,
@@ -329,7 +338,7 @@ def simulate_subset(controller: Any, gains: Any, scenario: Any, keys: Any, nomin
                     reference: Any, *, t_final: float, dt: float,
                     control_period: float | None = None, bound: Any = None,
                     actuators: Any = None, heading_model: str = "plant",
-                    offset0: Any = None) -> Any:
+                    offset0: Any = None, sensing: Any = None) -> Any:
     """Full trajectories (a batched :class:`~wmrjax.sim.trajectory.Trajectory` of host
     NumPy arrays) of the runs with these keys: the same runs as in the ensemble, one
     compiled ``vmap`` over all of them (for figures)."""
@@ -338,5 +347,5 @@ def simulate_subset(controller: Any, gains: Any, scenario: Any, keys: Any, nomin
                        control_period=_period(control_period),
                        bound=DivergenceBound() if bound is None else bound,
                        actuators=actuators, heading_model=heading_model,
-                       offset0=static_offset(offset0))
+                       offset0=static_offset(offset0), sensing=_sensing(sensing))
     return jax.tree_util.tree_map(np.asarray, traj)

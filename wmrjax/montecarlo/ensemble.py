@@ -27,6 +27,7 @@ import jax.numpy as jnp
 from wmrjax.plant.actuators import Actuators
 from wmrjax.plant.params import RobotParams
 from wmrjax.plant.reference import Reference
+from wmrjax.sensing.loop import Sensing, sensor_key
 from wmrjax.sim.rollout import DivergenceBound, make_time_grid, rollout, rollout_terms
 from wmrjax.sim.running import RunTerms
 from wmrjax.sim.trajectory import Trajectory
@@ -51,9 +52,11 @@ def _run(simulate: Any, controller: Any, gains: Any, scenario: Any, key: Array,
          nominal: RobotParams, reference: Reference, *, t_final: float, dt: float,
          control_period: float | None, offset0: Array | None, bound: DivergenceBound,
          checkpoint_every: int | None, inputs: Drawn | Streamed,
-         actuators: Actuators | None = None, heading_model: str = "plant") -> Any:
+         actuators: Actuators | None = None, heading_model: str = "plant",
+         sensing: Sensing | None = None) -> Any:
     """``simulate`` (:func:`rollout` or :func:`rollout_terms`) on the realisation of ``key``,
-    its noise and disturbance as ``inputs`` says (checked by the caller)."""
+    its noise and disturbance as ``inputs`` says (checked by the caller); the sensors'
+    noise from :func:`wmrjax.sensing.sensor_key` of ``key``."""
     grid = make_time_grid(t_final, dt, control_period)
     if isinstance(inputs, Streamed):
         plant, offset, stream = scenario.stream(key, nominal, grid.n_samples,
@@ -68,7 +71,7 @@ def _run(simulate: Any, controller: Any, gains: Any, scenario: Any, key: Array,
         controller, gains, plant, reference, nominal, t_final=t_final, dt=dt,
         control_period=control_period, state0=initial_state(reference, offset), bound=bound,
         checkpoint_every=checkpoint_every, actuators=actuators, heading_model=heading_model,
-        **arrays,
+        sensing=sensing, sensor_key=None if sensing is None else sensor_key(key), **arrays,
     )
 
 
@@ -77,11 +80,12 @@ def run_one(controller: Any, gains: Any, scenario: Any, key: Array, nominal: Rob
             control_period: float | None = None, offset0: Array | None = None,
             bound: DivergenceBound = DEFAULT_BOUND, checkpoint_every: int | None = None,
             inputs: Drawn = DEFAULT_INPUTS, actuators: Actuators | None = None,
-            heading_model: str = "plant") -> Trajectory:
+            heading_model: str = "plant", sensing: Sensing | None = None) -> Trajectory:
     """One run of the ensemble: the realisation drawn from ``key``, recorded.
 
-    ``actuators`` and ``heading_model``: as :func:`wmrjax.sim.rollout.rollout` (the
-    robot's actuator limits; which model heading the heading error is measured against).
+    ``actuators``, ``heading_model`` and ``sensing``: as :func:`wmrjax.sim.rollout.rollout`
+    (the robot's actuator limits; which model heading the heading error is measured
+    against; what the controller sees, its sensors' noise drawn from the run's key).
 
     ``inputs`` must be :class:`~wmrjax.uncertainty.inputs.Drawn` (the recorded rollout
     reads its noise and disturbance from arrays; ``Streamed()`` is a ``ValueError``)."""
@@ -89,7 +93,7 @@ def run_one(controller: Any, gains: Any, scenario: Any, key: Array, nominal: Rob
     return _run(rollout, controller, gains, scenario, key, nominal, reference,
                 t_final=t_final, dt=dt, control_period=control_period, offset0=offset0,
                 bound=bound, checkpoint_every=checkpoint_every, inputs=inputs,
-                actuators=actuators, heading_model=heading_model)
+                actuators=actuators, heading_model=heading_model, sensing=sensing)
 
 
 def run_one_terms(controller: Any, gains: Any, scenario: Any, key: Array,
@@ -99,7 +103,7 @@ def run_one_terms(controller: Any, gains: Any, scenario: Any, key: Array,
                   checkpoint_every: int | None = None,
                   inputs: Drawn | Streamed = DEFAULT_INPUTS,
                   actuators: Actuators | None = None,
-                  heading_model: str = "plant") -> RunTerms:
+                  heading_model: str = "plant", sensing: Sensing | None = None) -> RunTerms:
     """:func:`run_one` through :func:`~wmrjax.sim.rollout.rollout_terms`: the tuning cost's
     terms of the run, with no per-sample record (same keyword arguments).
 
@@ -114,7 +118,7 @@ def run_one_terms(controller: Any, gains: Any, scenario: Any, key: Array,
     return _run(rollout_terms, controller, gains, scenario, key, nominal, reference,
                 t_final=t_final, dt=dt, control_period=control_period, offset0=offset0,
                 bound=bound, checkpoint_every=checkpoint_every, inputs=inputs,
-                actuators=actuators, heading_model=heading_model)
+                actuators=actuators, heading_model=heading_model, sensing=sensing)
 
 
 def ensemble_rollout(controller: Any, gains: Any, scenario: Any, keys: Array,

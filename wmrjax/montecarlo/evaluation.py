@@ -35,6 +35,7 @@ from wmrjax.plant.paths import check_path as check_path_
 from wmrjax.plant.reference import REFERENCES, Reference
 from wmrjax.robots.scaling import robot_gains, robot_reference
 from wmrjax.robots.select import controller_for_robot, resolve_robot
+from wmrjax.sensing.loop import Sensing
 from wmrjax.sim.rollout import HEADING_MODELS, DivergenceBound, make_time_grid
 from wmrjax.uncertainty.scenarios import resolve_scenario
 
@@ -68,7 +69,8 @@ def evaluate(controller: Controller | str, gains: Any = None, scenario: Any = "p
              chunk: int | None = None, devices: int | None = None, mesh: Any = None,
              keep: int = 0, bound: DivergenceBound | None = None,
              progress: bool | str = False, heading_model: str = "plant",
-             check_path: bool = True, offset0: Any = None) -> EnsembleResult:
+             check_path: bool = True, offset0: Any = None,
+             sensing: Any = None) -> EnsembleResult:
     """Per-run metrics of ``controller`` over ``n`` realisations of ``scenario``.
 
     Args:
@@ -86,8 +88,9 @@ def evaluate(controller: Controller | str, gains: Any = None, scenario: Any = "p
             ``"pioneer3dx"``), a robot file, a :class:`wmrjax.robots.Robot` or bare
             :class:`~wmrjax.plant.params.RobotParams`; ``None``: the paper's. Its
             parameters are the nominal model the controller uses and the scenario
-            perturbs; its actuators limit the torque the plant gets; its
-            ``control_period`` is the default control period.
+            perturbs; its actuators limit the torque the plant gets; its sensing
+            chain is what the controller sees; its ``control_period`` is the default
+            control period.
         reference: a built-in reference name (:func:`wmrjax.robots.robot_reference`:
             scaled to the robot) or a :class:`~wmrjax.plant.reference.Reference`.
         horizon: simulated time per run, s; with ``dt`` (RK4 step, s) and
@@ -110,6 +113,9 @@ def evaluate(controller: Controller | str, gains: Any = None, scenario: Any = "p
             measured against (:data:`wmrjax.sim.rollout.HEADING_MODELS`).
         offset0: a deterministic initial-state offset ``(dX, dY, dtheta, dXdot, dYdot)``
             (m, rad, m/s) added to every run's (on top of the scenario's own draw).
+        sensing: what the controller sees (:class:`wmrjax.sensing.Sensing`: sensors,
+            estimator, delay, hold); ``None``: the robot's (ideal for the paper's). The
+            runs' metrics then include the estimate's errors (``rms_estimate_pos``...).
         check_path: before simulating, check that the robot can follow the reference
             under its actuator limits (:func:`wmrjax.plant.paths.check_path`); a path it
             cannot follow is a ``ValueError`` naming what it needs and what is available.
@@ -186,6 +192,14 @@ def evaluate(controller: Controller | str, gains: Any = None, scenario: Any = "p
         check_path_(robot, robot_.actuators, reference, grid.t_final,
                     where=f"reference for robot {robot_.name!r}")
     actuators = None if robot_.actuators.ideal else robot_.actuators
+    sensing = robot_.sensing if sensing is None else sensing
+    if not isinstance(sensing, Sensing):
+        raise ValueError(f"sensing={sensing!r} is not allowed; allowed: a "
+                         "wmrjax.sensing.Sensing or None (the robot's)")
+    try:
+        sensing.check(grid.control_period)
+    except ValueError as err:
+        raise ValueError(f"sensing: {err}") from None
 
     keys = make_keys(int(seed), int(n))
     label = progress if isinstance(progress, str) else (controller.name if progress else False)
@@ -193,12 +207,13 @@ def evaluate(controller: Controller | str, gains: Any = None, scenario: Any = "p
                               t_final=grid.t_final, dt=grid.dt, control_period=control_period,
                               settle_time=float(settle_time), chunk=chunk, bound=bound,
                               progress=label, devices=devices, mesh=mesh, actuators=actuators,
-                              heading_model=heading_model, offset0=offset0)
+                              heading_model=heading_model, offset0=offset0,
+                              sensing=sensing)
     if keep == 0:
         return result
     trajectories = simulate_subset(controller, gains, scenario, keys[:keep], robot, reference,
                                    t_final=grid.t_final, dt=grid.dt,
                                    control_period=control_period, bound=bound,
                                    actuators=actuators, heading_model=heading_model,
-                                   offset0=offset0)
+                                   offset0=offset0, sensing=sensing)
     return dataclasses.replace(result, trajectories=trajectories)

@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from wmrjax.analysis.metrics import METRIC_DOCS
+from wmrjax.analysis.metrics import ESTIMATE_METRIC_DOCS, METRIC_DOCS
 from wmrjax.analysis.statistics import STAT_NAMES, stats_over_runs
 from wmrjax.io.gains import gains_to_dict
 
@@ -44,6 +44,10 @@ TABLE_METRICS: tuple[tuple[str, str, str], ...] = (
     ("peak_torque_R", "peak |torque| right", "N m"),
     ("peak_torque_L", "peak |torque| left", "N m"),
     ("chattering_index", "chattering index", "N m/s"),
+    # with a sensing chain in the loop (wmrjax.sensing): the estimate's own errors
+    ("rms_estimate_pos", "RMS estimate error pos.", "m"),
+    ("rms_estimate_heading", "RMS estimate err heading", "rad"),
+    ("rms_estimate_speed", "RMS estimate err speed", "m/s"),
 )
 
 
@@ -85,7 +89,9 @@ def build_summary(config: Mapping[str, Any], results: Mapping[str, Any],
         "config": dict(config),
         "statistics": "over the non-diverged runs only; std with ddof=1; p95 = 95th "
                       "percentile (linear interpolation); worst = maximum",
-        "metric_docs": dict(METRIC_DOCS),
+        "metric_docs": {**METRIC_DOCS, **{
+            k: v for k, v in ESTIMATE_METRIC_DOCS.items()
+            if any(k in res.metrics for res in results.values())}},
         "controllers": ctrls,
     }
 

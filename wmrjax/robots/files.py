@@ -1,4 +1,4 @@
-"""Robot files: a robot's parameters, its actuators and its control period, in TOML or JSON.
+"""Robot files: a robot's parameters, actuators, sensors and control period, in TOML or JSON.
 
 A robot file describes one differential-drive robot in SI units (the conventions of
 :mod:`wmrjax.plant.dynamics`: ``l`` is HALF the distance between the wheels, ``a`` the
@@ -22,6 +22,23 @@ distance of the centre of mass ahead of the axle midpoint)::
     stall_torque = 4.0                 # N m   at the wheel (with no_load_speed)
     no_load_speed = 16.4               # rad/s of the wheel (with stall_torque)
     torque_lag = 0.01                  # s     first-order lag of the delivered torque
+
+    [sensing]                          # optional; default: ideal sensors, no estimator
+    estimator = "ekf"                  # passthrough | alpha-beta | ekf
+    delay = 0                          # control samples between measurement and controller
+    hold = 1                           # the torque command is sent every `hold` samples
+    [sensing.encoders]                 # wheel encoders
+    counts_per_rev = 4096              # per wheel revolution (omit: infinite resolution)
+    speed = "difference"               # or "timing"
+    [sensing.gyro]                     # rate gyro
+    noise_density = 1.7e-4             # rad/s/sqrt(Hz)
+    bias_walk = 1e-5                   # rad/s/sqrt(s)
+    [sensing.fix]                      # external position fix (mocap, UWB, lidar)
+    rate = 20                          # Hz
+    latency = 0.05                     # s
+    std = [0.01, 0.01, 0.02]           # m, m, rad
+
+(:class:`wmrjax.sensing.Sensing`: the full list of keys is there.)
 
 The JSON form is the same object: ``{"name": ..., "params": {"M": 9.0}, ...}`` (a JSON
 ``null`` in ``actuators`` means off). :meth:`Robot.as_dict` writes that object and
@@ -55,6 +72,7 @@ from typing import Any
 
 from wmrjax.plant.actuators import ACTUATOR_FIELDS, Actuators
 from wmrjax.plant.params import PARAM_BOUNDS, RobotParams
+from wmrjax.sensing.loop import Sensing
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -66,8 +84,8 @@ __all__ = ["BUILTIN_ROBOTS", "Robot", "RobotFileError", "builtin_robot", "load_r
 #: The robots shipped with the library (``wmrjax/robots/data/<name>.toml``).
 BUILTIN_ROBOTS: tuple[str, ...] = ("paper", "turtlebot3_burger", "pioneer3dx")
 
-_TOP_LEVEL = ("name", "source", "control_period", "params", "actuators")
-_TOP_LEVEL_TEXT = "name, source, control_period, [params], [actuators]"
+_TOP_LEVEL = ("name", "source", "control_period", "params", "actuators", "sensing")
+_TOP_LEVEL_TEXT = "name, source, control_period, [params], [actuators], [sensing]"
 _PARAM_FIELDS = RobotParams.field_names()
 _SUFFIXES = (".toml", ".json")
 #: Relative tolerance of :meth:`Robot.same_robot`.
@@ -188,7 +206,9 @@ def _read_actuators(data: Any, prefix: str) -> Actuators:
 class Robot:
     """One robot: its name, where its numbers come from, its parameters (SI units, see
     :class:`~wmrjax.plant.params.RobotParams`), its actuator limits (all ``None``: ideal)
-    and its controller's sample period ``control_period`` (s, ``None``: not stated).
+    its sensing chain (:class:`wmrjax.sensing.Sensing`: what it measures, how it estimates
+    its state; default ideal) and its controller's sample period ``control_period`` (s,
+    ``None``: not stated).
 
     Raises:
         ValueError: an empty name, a field of the wrong type or a control period that is
@@ -200,6 +220,7 @@ class Robot:
     params: RobotParams
     actuators: Actuators = dataclasses.field(default_factory=Actuators)
     control_period: float | None = None
+    sensing: Sensing = dataclasses.field(default_factory=Sensing)
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name.strip():
@@ -213,6 +234,9 @@ class Robot:
         if not isinstance(self.actuators, Actuators):
             raise ValueError(f"Robot.actuators={self.actuators!r} is not allowed; allowed: an "
                              "Actuators")
+        if not isinstance(self.sensing, Sensing):
+            raise ValueError(f"Robot.sensing={self.sensing!r} is not allowed; allowed: a "
+                             "wmrjax.sensing.Sensing")
         period = self.control_period
         if period is not None:
             if (isinstance(period, bool) or not isinstance(period, (int, float))
@@ -233,7 +257,13 @@ class Robot:
         }
         if self.control_period is not None:
             out["control_period"] = self.control_period
+        if not self.sensing.ideal:
+            out["sensing"] = self.sensing.as_dict()
         return out
+
+    def replace(self, **changes: Any) -> Robot:
+        """A copy with some fields changed (e.g. ``robot.replace(sensing=Sensing(...))``)."""
+        return dataclasses.replace(self, **changes)
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], where: str = "robot") -> Robot:
@@ -279,14 +309,30 @@ class Robot:
                                      "allowed: > 0 s")
         params = _read_params(data.get("params", {}), prefix)
         actuators = _read_actuators(data.get("actuators", {}), prefix)
-        return cls(name=name, source=source, params=params, actuators=actuators,
-                   control_period=period)
+        sensing = Sensing()
+        if "sensing" in data:
+            try:
+                sensing = Sensing.from_dict(_table(data["sensing"], prefix, "sensing"),
+                                           where="[sensing]")
+            except ValueError as err:
+                raise RobotFileError(f"{prefix}{err}") from None
+        robot = cls(name=name, source=source, params=params, actuators=actuators,
+                    control_period=period, sensing=sensing)
+        if period is not None:
+            try:
+                sensing.check(period)
+            except ValueError as err:
+                raise RobotFileError(f"{prefix}[sensing]: {err}") from None
+        return robot
 
     def same_robot(self, record: Mapping[str, Any]) -> bool:
         """Whether ``record`` (written by :meth:`as_dict`) describes this robot: the same
         name, every parameter and the same actuator effects with the same values (to a
-        relative 1e-12). The source text and the control period are not compared. A record
+        relative 1e-12). The source text, the control period and the sensing are not
+        compared (the same robot with other sensors is the same robot). A record
         that is not a valid robot is not this robot."""
+        if isinstance(record, Mapping):  # the sensing is not compared (nor checked)
+            record = {k: v for k, v in record.items() if k != "sensing"}
         try:
             other = Robot.from_dict(record, where="record")
         except RobotFileError:

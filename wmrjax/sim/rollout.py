@@ -38,6 +38,15 @@ from wmrjax.plant.angles import wrap_angle
 from wmrjax.plant.dynamics import PlantTerms, plant_terms, state_derivative, wheel_rates
 from wmrjax.plant.params import RobotParams
 from wmrjax.plant.reference import Reference, heading_nodes, model_heading, model_heading_step
+from wmrjax.sensing.loop import (
+    Sensing,
+    SensingParams,
+    check_sensing,
+    hold_command,
+    rms_estimate_error,
+    sensing_start,
+    sensing_step,
+)
 from wmrjax.sim import running
 from wmrjax.sim.running import RunTerms
 from wmrjax.sim.trajectory import Trajectory
@@ -142,6 +151,9 @@ def rollout(
     checkpoint_every: int | None = None,
     actuators: Actuators | None = None,
     heading_model: str = "plant",
+    sensing: Sensing | None = None,
+    sensing_params: SensingParams | None = None,
+    sensor_key: Array | None = None,
 ) -> Trajectory:
     """Simulate the closed loop and return its :class:`~wmrjax.sim.trajectory.Trajectory`.
 
@@ -170,6 +182,15 @@ def rollout(
             ``torque_cmd`` the commanded one, ``saturated`` whether a limit bound.
         heading_model: ``"plant"`` or ``"nominal"`` (see :data:`HEADING_MODELS`): which
             ``a`` and initial heading the recorded ``heading_model`` is integrated with.
+        sensing: what the controller sees (:class:`~wmrjax.sensing.Sensing`, static):
+            sensors, an estimator, a measurement delay, a held command. ``None`` or
+            ``Sensing()``: the full state plus ``measurement_noise``, the loop as it
+            always was. Otherwise the controller gets the estimate, the trajectory's
+            ``estimate`` records it (the metrics use the true state).
+        sensing_params: the chain's traced magnitudes (noise levels, the estimator's
+            covariances; :meth:`~wmrjax.sensing.Sensing.params`, the default).
+        sensor_key: the PRNG key of the sensors' noise (default ``PRNGKey(0)``; the
+            ensembles derive one per run, :func:`wmrjax.sensing.sensor_key`).
 
     The static arguments (controller, time grid, bound) are checked here, before any
     compilation; the rest is one jitted ``lax.scan``.
@@ -177,9 +198,11 @@ def rollout(
     grid = _check(controller, plant, nominal, reference, t_final, dt, control_period, state0,
                   disturbance, measurement_noise, checkpoint_every, bound, actuators,
                   heading_model)
-    return _rollout(controller, gains, plant, reference, plant if nominal is None else nominal,
+    nominal = plant if nominal is None else nominal
+    chain, sparams, skey = _sensing_args(sensing, sensing_params, sensor_key, nominal, grid)
+    return _rollout(controller, gains, plant, reference, nominal,
                     state0, disturbance, measurement_noise, grid, bound, checkpoint_every, True,
-                    None, _actuators(actuators), heading_model)
+                    None, _actuators(actuators), heading_model, chain, sparams, skey)
 
 
 def rollout_terms(
@@ -200,6 +223,9 @@ def rollout_terms(
     stream: InputStream | None = None,
     actuators: Actuators | None = None,
     heading_model: str = "plant",
+    sensing: Sensing | None = None,
+    sensing_params: SensingParams | None = None,
+    sensor_key: Array | None = None,
 ) -> RunTerms:
     """The same closed loop as :func:`rollout` (same arguments), returning only the tuning
     cost's terms (:class:`~wmrjax.sim.running.RunTerms`), accumulated inside the loop.
@@ -226,9 +252,25 @@ def rollout_terms(
     grid = _check(controller, plant, nominal, reference, t_final, dt, control_period, state0,
                   disturbance, measurement_noise, checkpoint_every, bound, actuators,
                   heading_model)
-    return _rollout(controller, gains, plant, reference, plant if nominal is None else nominal,
+    nominal = plant if nominal is None else nominal
+    chain, sparams, skey = _sensing_args(sensing, sensing_params, sensor_key, nominal, grid)
+    return _rollout(controller, gains, plant, reference, nominal,
                     state0, disturbance, measurement_noise, grid, bound, checkpoint_every, False,
-                    stream, _actuators(actuators), heading_model)
+                    stream, _actuators(actuators), heading_model, chain, sparams, skey)
+
+
+def _sensing_args(sensing: Sensing | None, sensing_params: SensingParams | None,
+                  sensor_key: Array | None, nominal: RobotParams, grid: TimeGrid
+                  ) -> tuple[Sensing | None, SensingParams | None, Array | None]:
+    """The sensing chain (``None`` when ideal) and, for a real one, its traced magnitudes
+    (the defaults made here, so a call with and one without them compile the same
+    program) and key."""
+    chain = check_sensing(sensing, grid.control_period)
+    if chain is None:
+        return None, None, None
+    if sensing_params is None:
+        sensing_params = chain.params(nominal, grid.control_period)
+    return chain, sensing_params, jax.random.PRNGKey(0) if sensor_key is None else sensor_key
 
 
 def _actuators(actuators: Actuators | None) -> Actuators | None:
@@ -313,17 +355,20 @@ def _divisors(n: int) -> list[int]:
     return small + [n // d for d in small]
 
 
-@partial(jax.jit, static_argnums=(0, 8, 9, 10, 11, 13, 14))
+@partial(jax.jit, static_argnums=(0, 8, 9, 10, 11, 13, 14, 15))
 def _rollout(controller: Controller, gains: Any, plant: RobotParams, reference: Reference,
              nominal: RobotParams, state0: Array | None, disturbance: Array | None,
              measurement_noise: Array | None, grid: TimeGrid,
              bound: DivergenceBound, checkpoint_every: int | None,
              record: bool, inputs: InputStream | None = None,
              actuators: Actuators | None = None,
-             heading_model: str = "plant") -> Trajectory | RunTerms:
+             heading_model: str = "plant", sensing: Sensing | None = None,
+             sensing_params: SensingParams | None = None,
+             sensor_key: Array | None = None) -> Trajectory | RunTerms:
     """The loop of :func:`rollout` (``record``: the per-sample Trajectory) and of
     :func:`rollout_terms` (not ``record``: running sums in the carry, no per-sample output).
-    ``actuators`` is ``None`` for an ideal actuator (then the loop is the one it always was)."""
+    ``actuators`` is ``None`` for an ideal actuator and ``sensing`` for the ideal sensing
+    chain (then the loop is the one it always was)."""
     dtype = jnp.result_type(float)
     n, tc = grid.n_samples, grid.control_period
     t = jnp.arange(n, dtype=dtype) * jnp.asarray(tc, dtype)
@@ -358,7 +403,15 @@ def _rollout(controller: Controller, gains: Any, plant: RobotParams, reference: 
     else:  # made in the loop from the stream: the loop reads the sample index instead
         noise0 = inputs.noise_at(0)
 
-    cstate0 = controller.init(gains, nominal, state0 + noise0, ref0, tc)
+    if sensing is None:
+        cstate0 = controller.init(gains, nominal, state0 + noise0, ref0, tc)
+        sense0 = None
+    else:
+        assert sensing_params is not None and sensor_key is not None
+        sparams, skey = sensing_params, sensor_key
+        seen0, sense0 = sensing_start(sensing, sparams, state0, noise0, plant, nominal, tc,
+                                      skey)
+        cstate0 = controller.init(gains, nominal, seen0, ref0, tc)
 
     # The plant's constants once, not in every RK stage (see PlantTerms: why).
     terms = plant_terms(plant)
@@ -404,11 +457,18 @@ def _rollout(controller: Controller, gains: Any, plant: RobotParams, reference: 
         return step
 
     def sample_step(carry, xs):
-        state, cstate, alive, diverged_at, sums, t_lag, n_sat = carry
+        state, cstate, alive, diverged_at, sums, t_lag, n_sat, sense = carry
         ref_k, noise_k, dist_k, heading_k = xs
-        meas = state + noise_k
+        if sensing is None:
+            meas, sense_new, x_hat = state + noise_k, None, None
+        else:
+            meas, x_hat, sense_new = sensing_step(sensing, sparams, sense, state, noise_k,
+                                                  plant, nominal, tc, skey)
         torque, cstate_new, signals = controller.step(gains, cstate, nominal, meas, ref_k, tc)
         torque = jnp.asarray(torque, dtype)
+        if sensing is not None:  # the command sent: sampled every `hold` samples
+            assert sense_new is not None
+            torque, sense_new = hold_command(sensing, sense_new, torque, sense.k)
         if act is None:
             target = applied = torque
             saturated = jnp.asarray(False)
@@ -448,17 +508,27 @@ def _rollout(controller: Controller, gains: Any, plant: RobotParams, reference: 
                                              cstate)
         signals = {k: jnp.where(still, v, 0.0) for k, v in signals.items()}
         n_sat = n_sat + out_sat.astype(dtype)
+        # The sample counter always advances (the same for every run of a batch, so it
+        # stays unbatched under vmap: the chain's branches on it stay branches).
+        next_sense = None
+        if sensing is not None:
+            assert sense_new is not None
+            next_sense = dataclasses.replace(jax.tree_util.tree_map(
+                lambda a, b: jnp.where(still, a, b), sense_new, sense), k=sense_new.k)
         if record:
-            carry_next = (next_state, cstate_next, still, diverged_at, sums, next_lag, n_sat)
-            return carry_next, (state, out_torque, out_cmd, out_sat, signals)
+            carry_next = (next_state, cstate_next, still, diverged_at, sums, next_lag, n_sat,
+                          next_sense)
+            out_hat = None if x_hat is None else jnp.where(still, x_hat, 0.0)
+            return carry_next, (state, out_torque, out_cmd, out_sat, signals, out_hat)
         sums = running.update(sums, ref_k.q - state[0:2],
                               wrap_angle(heading_k - state[2]), out_torque)
-        return (next_state, cstate_next, still, diverged_at, sums, next_lag, n_sat), None
+        return (next_state, cstate_next, still, diverged_at, sums, next_lag, n_sat,
+                next_sense), None
 
     sums0 = None if record else running.start(dtype)
     # The lag's delivered torque starts at 0: the motors are off before the first sample.
     carry0 = (state0, cstate0, jnp.asarray(True), jnp.asarray(jnp.inf, dtype), sums0,
-              jnp.zeros(2, dtype), jnp.zeros((), dtype))
+              jnp.zeros(2, dtype), jnp.zeros((), dtype), sense0)
     if inputs is not None:
         # Segments of the loop, each drawing its own inputs first (a block of samples at a
         # time: vectorised, and O(segment) memory), checkpointed if asked.
@@ -513,18 +583,19 @@ def _rollout(controller: Controller, gains: Any, plant: RobotParams, reference: 
         ys = jax.tree_util.tree_map(lambda y: y.reshape(n, *y.shape[2:]), ys)
     if not record:
         return _finish(carry, n, tc, dtype)
-    final, _, alive, diverged_at, _, _, _ = carry
-    states, torques, commands, saturated, signals = ys
+    final, _, alive, diverged_at, _, _, _, _ = carry
+    states, torques, commands, saturated, signals, estimates = ys
     return Trajectory(
         t=t, state=states, reference=ref, heading_model=heading_model_k, torque=torques,
         signals=signals, final_state=final, diverged=~alive, diverged_at=diverged_at,
-        torque_cmd=commands, saturated=saturated,
+        torque_cmd=commands, saturated=saturated, estimate=estimates,
     )
 
 
 def _finish(carry: Any, n: int, tc: float, dtype: Any) -> RunTerms:
     """The :class:`RunTerms` of a loop that accumulated its terms (not ``record``)."""
-    final, _, alive, diverged_at, sums, _, n_sat = carry
+    final, _, alive, diverged_at, sums, _, n_sat, sense = carry
     return RunTerms(terms=running.finish(sums.total, n, jnp.asarray(tc, dtype)),
                     final_state=final, diverged=~alive, diverged_at=diverged_at,
-                    saturated=n_sat / n)
+                    saturated=n_sat / n,
+                    estimate_error=None if sense is None else rms_estimate_error(sense, n))

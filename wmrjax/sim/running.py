@@ -75,6 +75,8 @@ class RunTerms:
         diverged_at: () s, as :attr:`wmrjax.sim.trajectory.Trajectory.diverged_at`.
         saturated: () the fraction of samples at which an actuator limit bound
             (:mod:`wmrjax.plant.actuators`; 0 with ideal actuators).
+        estimate_error: () RMS ``|q̂ - q|`` (m) of the sensing chain's position estimate
+            (:mod:`wmrjax.sensing`); ``None`` with ideal sensing.
     """
 
     terms: dict
@@ -82,6 +84,7 @@ class RunTerms:
     diverged: Array
     diverged_at: Array
     saturated: Array = None
+    estimate_error: Array = None
 
 
 def safe_sqrt(x: Array) -> Array:

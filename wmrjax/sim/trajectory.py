@@ -34,6 +34,10 @@ class Trajectory:
             with ideal actuators, else ``torque`` is what the actuators applied
             (:mod:`wmrjax.plant.actuators`). ``None`` in a hand-made trajectory.
         saturated: (N,) bool, an actuator limit bound at the sample (``None`` likewise).
+        estimate: (N, 5) the sensing chain's estimate of the state at each sample
+            (:mod:`wmrjax.sensing`; before any measurement delay; 0 once diverged).
+            ``None`` with ideal sensing (the controller then saw ``state`` plus the
+            scenario's noise).
     """
 
     t: Array
@@ -47,6 +51,7 @@ class Trajectory:
     diverged_at: Array
     torque_cmd: Array = None
     saturated: Array = None
+    estimate: Array = None
 
     @property
     def n_samples(self) -> int:

@@ -105,7 +105,8 @@ class TuneConfig:
         robot: the robot (a built-in name, a robot file, a :class:`wmrjax.robots.Robot`
             or :class:`RobotParams`; default the paper's): its parameters are the nominal
             model the controller uses (and the scenario perturbs), its actuators limit
-            the torque, its control period is the default one.
+            the torque, its sensing chain (:class:`wmrjax.sensing.Sensing`) is what the
+            controller sees, its control period is the default one.
         heading_model: the model heading of the heading error, ``"plant"`` or
             ``"nominal"`` (:data:`wmrjax.sim.rollout.HEADING_MODELS`).
         method: ``"adam"`` (gradients), ``"cmaes"`` or ``"random"`` (black box).
@@ -225,6 +226,11 @@ class TuneConfig:
             self.scenario.check_control_period(grid.control_period)
         except ValueError as err:
             raise ConfigError("scenario", self.scenario.name, "", detail=str(err)) from None
+        try:
+            self.robot.sensing.check(grid.control_period)
+        except ValueError as err:
+            raise ConfigError("robot", self.robot.name, "",
+                              detail=f"its sensing: {err}") from None
         if isinstance(self.weights, Mapping):
             set_(self, "weights", CostWeights(**self.weights))  # its errors name the weight
         elif not isinstance(self.weights, CostWeights):

@@ -73,6 +73,7 @@ class _Structure:
     mesh: Any
     actuators: Any = None  # the robot's Actuators (None: ideal)
     heading_model: str = "plant"
+    sensing: Any = None  # the robot's Sensing (None: ideal)
 
 
 def _gains_at(st: _Structure, z: Any, temperature: Any, template: Any) -> Any:
@@ -91,7 +92,8 @@ def _terms_of(st: _Structure, controller: Any, gains: Any, keys: Any, fixed: Any
                         fixed["reference"], t_final=st.t_final, dt=st.dt,
                         control_period=st.control_period,
                         checkpoint_every=st.segment if checkpoint else None, inputs=st.inputs,
-                        actuators=st.actuators, heading_model=st.heading_model)
+                        actuators=st.actuators, heading_model=st.heading_model,
+                        sensing=st.sensing)
     return rt.terms, rt.diverged
 
 
@@ -233,6 +235,7 @@ class Tuner:
         self.robot = c.robot
         self.nominal = c.robot.params
         self.actuators = None if c.robot.actuators.ideal else c.robot.actuators
+        self.sensing = None if c.robot.sensing.ideal else c.robot.sensing
         self.reference = c.reference_path()
         # A path the robot cannot follow under its actuator limits: said now, not found
         # out as diverged runs (ValueError naming what it needs and what is available).
@@ -249,7 +252,8 @@ class Tuner:
         self._grid: dict[str, Any] = dict(t_final=c.horizon, dt=c.dt,
                                           control_period=c.control_period,
                                           actuators=self.actuators,
-                                          heading_model=c.heading_model)
+                                          heading_model=c.heading_model,
+                                          sensing=self.sensing)
         seed_key = jax.random.PRNGKey(c.seed)
         self.train_key = jax.random.fold_in(seed_key, 0)
         self.heldout_keys = jax.random.split(jax.random.fold_in(seed_key, 1), c.heldout)
@@ -265,7 +269,7 @@ class Tuner:
             # Reverse mode through the whole horizon: rematerialise segments of ~sqrt(N).
             segment=sqrt_segment(self.n_samples), objective=c.objective, alpha=c.alpha,
             grad_mode=self.grad_mode, mesh=mesh, actuators=self.actuators,
-            heading_model=c.heading_model)
+            heading_model=c.heading_model, sensing=self.sensing)
         # The run's traced values, bound as the programs' last argument.
         fixed = self.replicate({
             "weights": c.weights, "template": template, "t_end": self.t1,

@@ -37,7 +37,7 @@ from wmrjax.pytree import pytree_dataclass, static_field
 from wmrjax.uncertainty import _threefry as threefry
 from wmrjax.uncertainty._filter import run_filter
 
-__all__ = ["InputStream"]
+__all__ = ["InputStream", "normals_at"]
 
 Array = Any
 
@@ -127,6 +127,18 @@ class InputStream:
         """Sample ``j`` (traced) of a :meth:`draw_block` block: ``(noise (5,), dist (2,))``."""
         noise = self.noise_std * jax.lax.dynamic_slice_in_dim(z, 5 * j, 5)
         return noise, jax.lax.dynamic_index_in_dim(d, j, axis=1, keepdims=False)
+
+
+def normals_at(key: Array, first: Array, count: int, dtype: Any) -> Array:
+    """``count`` standard normals, elements ``first ..`` of ``jax.random.normal(key, ...)``
+    for a Threefry key (``first`` may be traced: a loop draws its sample ``k`` where it
+    needs it); for any other generator the normals of ``fold_in(key, first)`` instead
+    (the same statistics, other numbers). What the sensors of :mod:`wmrjax.sensing` draw."""
+    if count == 0:
+        return jnp.zeros((0,), dtype)
+    if threefry.supports_elements(key):
+        return threefry.normal_elements(key, jnp.asarray(first, jnp.uint32), count, dtype)
+    return jax.random.normal(jax.random.fold_in(key, first), (count,), dtype)
 
 
 def _sub_block(size: int, largest: int = 64) -> int:
