@@ -12,6 +12,17 @@ Outputs in ``--out``: ``gains.json`` (the format ``tuning.montecarlo --gains`` r
 ``--resume`` continues a killed run from its checkpoint (with its saved configuration) and
 reaches the same result as an uninterrupted run; Ctrl-C saves the state and exits 130.
 
+``--pareto w-chatter=0.05,0.2,1,5`` (generally ``w-<term>=v1,v2,...``, term one of track,
+heading, chatter, effort) runs a tracking-chattering front instead
+(:func:`wmrjax.tune.pareto.pareto_front`): one run per value of that weight, the other
+flags setting the rest of the configuration (that weight's own ``--w-<term>`` is
+replaced), all sharing the seed's training and held-out keys. ``--out`` then holds one run
+folder per value (``<term>=<value>/``), ``pareto.csv`` (one row per value),
+``pareto_reference.csv`` (FL, SMC, FSMC at their initial gains on the same held-out
+keys), ``pareto.png`` and ``pareto.json`` (the front's record); ``--resume`` (with or
+without ``--pareto``) continues an interrupted front with its saved configuration,
+without redoing finished runs.
+
 Devices and hosts (see ``docs/scaling.md``): every batch of runs is split over every device
 JAX sees, or the first ``--devices N``; ``--coordinator HOST:PORT --num-processes N
 --process-id I`` (or the ``WMRJAX_*`` variables of :mod:`wmrjax.runtime.distributed`)
@@ -73,7 +84,13 @@ def build_parser() -> OneLineParser:
                    "iterations [5]")
     p.add_argument("--seed", type=int, default=0, help="PRNG seed [0]")
     p.add_argument("--out", default="runs/optimise", help="output directory [runs/optimise]")
-    p.add_argument("--resume", action="store_true", help="continue the run saved in --out")
+    p.add_argument("--pareto", default=None, metavar="w-TERM=V1,V2,...",
+                   help="a tracking-chattering front: one run per value of one weight, e.g. "
+                   "w-chatter=0.05,0.2,1,5 (TERM: track, heading, chatter, effort), sharing "
+                   "the seed's keys; writes pareto.csv, pareto_reference.csv, pareto.png and "
+                   "one run folder per value in --out (the other flags set the rest)")
+    p.add_argument("--resume", action="store_true", help="continue the run (or the --pareto "
+                   "front) saved in --out")
     p.add_argument("--overwrite", action="store_true", help="replace files in a non-empty --out")
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
     p.add_argument("--x64", action="store_true", help="float64 (default float32)")
@@ -128,15 +145,132 @@ def config_from_args(args: Any) -> Any:
         raise CliError(err.for_flag(flag.get(err.field))) from None
 
 
+PARETO_ALLOWED = ("w-<term>=v1,v2,... with <term> one of track, heading, chatter, effort and "
+                  "v1,v2,... distinct finite weights >= 0, e.g. w-chatter=0.05,0.2,1,5")
+
+
+def parse_pareto(text: str) -> tuple[str, tuple[float, ...]]:
+    """``--pareto w-<term>=v1,v2,...`` -> ``(term, values)``, checked (pure Python); a bad
+    value is a one-line :class:`~wmrjax.cli.CliError` naming the flag, the value and what is
+    allowed."""
+    import math
+
+    from wmrjax.tune.pareto import check_front
+
+    bad = CliError(f"--pareto={text!r} is not allowed; allowed: {PARETO_ALLOWED}")
+    name, sep, listed = text.partition("=")
+    if not sep or not name.startswith("w-") or not listed.strip():
+        raise bad
+    try:
+        values = tuple(float(v) for v in listed.split(","))
+    except ValueError:
+        raise bad from None
+    if not all(math.isfinite(v) for v in values):
+        raise bad
+    try:
+        return check_front(name[2:], values)
+    except ValueError:
+        raise bad from None
+
+
+def _front(args: Any, dist: Any, out: Path) -> int:
+    """``--pareto``: the front (checked before JAX starts), run, and its table."""
+    from wmrjax.runtime import distributed
+    from wmrjax.tune.pareto import (
+        MARKER,
+        check_front_folder,
+        front_configs,
+        load_front_record,
+        value_label,
+    )
+
+    spec = None if args.pareto is None else parse_pareto(args.pareto)
+    if args.resume:
+        check_front_folder(out, resume=True)
+        from wmrjax.tune import TuneConfig
+
+        record = load_front_record(out)
+        saved = (record["weight"], tuple(float(v) for v in record["values"]))
+        if spec is not None and spec != saved:
+            listed = ",".join(value_label(v) for v in saved[1])
+            raise CliError(f"--pareto={args.pareto!r} is not the front saved in "
+                           f"{str(out / MARKER)!r} (w-{saved[0]}={listed}); resume it with "
+                           "its own, or without --pareto")
+        weight, values = saved
+        config = TuneConfig.from_dict(record["config"]).replace(devices=args.devices)
+    else:
+        if args.ctrl is None:
+            raise CliError("--ctrl is required (fl, smc or fsmc), unless --resume continues "
+                           "a saved run or front")
+        assert spec is not None
+        weight, values = spec
+        config = config_from_args(args)
+        check_front_folder(out, overwrite=args.overwrite)
+    try:
+        front_configs(config, weight, values)
+    except ValueError as err:
+        raise CliError(f"--pareto={args.pareto!r}: {err}") from None
+    distributed.initialize(dist)  # before any JAX computation
+    from wmrjax.runtime.cache import enable_compilation_cache
+    from wmrjax.runtime.sharding import ensemble_mesh
+    from wmrjax.tune import Interrupted
+    from wmrjax.tune.pareto import pareto_front
+
+    mesh = ensemble_mesh(config.devices, option="--devices")
+    enable_compilation_cache()
+    writer = distributed.is_writer()
+    if writer and args.resume:
+        print(f"resuming the front in {out} (its saved configuration is used)",
+              file=sys.stderr)
+    try:
+        result = pareto_front(config, weight, values, out=out, resume=args.resume,
+                              overwrite=args.overwrite, progress=writer,
+                              plots=not args.no_plots, mesh=mesh)
+    except Interrupted:
+        listed = ",".join(value_label(v) for v in values)
+        print(f"{PROG}: interrupted; finished runs are in {out / 'pareto.csv'}, continue "
+              f"with: {PROG} --out {out} --pareto w-{weight}={listed} --resume",
+              file=sys.stderr)
+        return 130
+    if not writer:
+        return 0
+    print(f"{config.ctrl} front over w_{weight} (held-out, {config.heldout} runs, exact "
+          "controller), before -> after:")
+    names = ("track (m)", "chatter (N m/s)", "effort (N m)", "cost")
+    print(f"  {'w_' + weight:>10}  " + "  ".join(f"{n:<24}" for n in names) + "  diverged")
+    for r in result.rows:
+        cells = [f"{r[k + '_before']:>10.4g} -> {r[k + '_after']:<10.4g}"
+                 for k in ("track", "chatter", "effort", "cost")]
+        print(f"  {value_label(r['value']):>10}  " + "  ".join(cells)
+              + f"  {r['diverged_after']:>8}")
+    print("at initial gains, same held-out runs:")
+    for p in result.reference:
+        cells = [f"{p[k]:>10.4g}{'':14}" for k in ("track", "chatter", "effort")]
+        print(f"  {p['ctrl'].upper():>10}  " + "  ".join(cells) + f"  {'':24}  {p['diverged']:>8}")
+    dominated = result.dominated()
+    if dominated:
+        pairs = ", ".join(f"{value_label(values[j])} beats {value_label(values[i])}"
+                          for i, j in dominated)
+        print(f"note: not monotone: less chattering and less tracking error at once "
+              f"(w_{weight} {pairs})")
+    print(f"written to {out}: pareto.csv, pareto_reference.csv"
+          + ("" if args.no_plots else ", pareto.png") + ", one run folder per value")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     from wmrjax.cli.flags import distributed_options
     from wmrjax.runtime import distributed
     from wmrjax.tune.checkpoint import CHECKPOINT, load_checkpoint
+    from wmrjax.tune.pareto import MARKER
     from wmrjax.tune.run import check_run_folder
 
     args = build_parser().parse_args(argv)
     dist = distributed_options(args)
     out = Path(args.out)
+    if args.pareto is not None or (args.resume and (out / MARKER).exists()
+                                   and not (out / CHECKPOINT).exists()):
+        return _front(args, dist, out)
     # Everything is checked before JAX starts (and before jax.distributed connects).
     if args.resume:
         check_run_folder(out, resume=True)

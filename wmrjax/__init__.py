@@ -12,9 +12,12 @@ mode) and the tools to tune and stress them. The names below are the curated sur
 ``wmrjax.controllers``    FL, SMC, FSMC, open loop; the registry
 ``wmrjax.fuzzy``          the Mamdani engine (exact and smooth)
 ``wmrjax.uncertainty``    scenarios, their files, the in-loop streams of their draws
+``wmrjax.sensing``        sensors (encoders, gyro, position fix), estimators (alpha-beta,
+                          EKF), measurement delay and held command: what the controller sees
 ``wmrjax.montecarlo``     ensembles under ``vmap``, chunked and sharded: ``evaluate``
 ``wmrjax.analysis``       metrics, statistics, the paper's claims and its reproduction
-``wmrjax.tune``           cost, gain space, the tuner: ``TuneConfig``, ``tune``
+``wmrjax.tune``           cost, gain space, the tuner: ``TuneConfig``, ``tune``,
+                          ``pareto_front``
 ``wmrjax.plots``          figures of results (matplotlib ``Figure`` objects)
 ``wmrjax.io``             atomic files, gains files, trajectory tables
 ``wmrjax.runtime``        devices, processes, compilation cache, XLA-CPU flags
@@ -39,8 +42,9 @@ from wmrjax.plant import (
     reference,
 )
 from wmrjax.robots import Robot, load_robot
+from wmrjax.sensing import Sensing
 from wmrjax.sim import DivergenceBound, RunTerms, Trajectory, make_time_grid, rollout, rollout_terms
-from wmrjax.tune import CostWeights, TuneConfig, TuneResult
+from wmrjax.tune import CostWeights, TuneConfig, TuneResult, pareto_front
 from wmrjax.uncertainty import PAPER, SCENARIOS, Scenario, get_scenario, load_scenario
 
 _moved.install()
@@ -60,6 +64,7 @@ __all__ = [
     "RobotParams",
     "RunTerms",
     "Scenario",
+    "Sensing",
     "Trajectory",
     "TuneConfig",
     "TuneResult",
@@ -73,6 +78,7 @@ __all__ = [
     "load_scenario",
     "make_time_grid",
     "paper_reference",
+    "pareto_front",
     "reference",
     "rollout",
     "rollout_terms",

@@ -10,8 +10,9 @@ name is both the function and this package, and ``import wmrjax.tune.cost`` stil
 The pieces: :class:`TuneConfig` (:mod:`~wmrjax.tune.config`: the validated run), the cost
 (:mod:`~wmrjax.tune.cost`), the unconstrained gain space (:mod:`~wmrjax.tune.gain_space`),
 the compiled functions (:class:`Tuner`, :mod:`~wmrjax.tune.tuner`), the methods and the run
-folder (:func:`tune`, :mod:`~wmrjax.tune.run`) and checkpoints
-(:mod:`~wmrjax.tune.checkpoint`: JSON and ``.npz``, no pickle).
+folder (:func:`tune`, :mod:`~wmrjax.tune.run`), checkpoints
+(:mod:`~wmrjax.tune.checkpoint`: JSON and ``.npz``, no pickle) and the trade-off front of
+one weight (:func:`pareto_front`, :mod:`~wmrjax.tune.pareto`: one run per weight).
 """
 
 import sys
@@ -21,12 +22,13 @@ from typing import Any
 from wmrjax.tune.config import CONTROLLER_DEFAULTS, ConfigError, TuneConfig
 from wmrjax.tune.cost import TERMS, CostWeights
 from wmrjax.tune.gain_space import TUNED, GainSpace, gain_space_for
+from wmrjax.tune.pareto import ParetoResult, pareto_front
 from wmrjax.tune.run import Interrupted, TuneResult, tune
 from wmrjax.tune.tuner import Tuner
 
 __all__ = ["CONTROLLER_DEFAULTS", "TERMS", "TUNED", "ConfigError", "CostWeights",
-           "GainSpace", "Interrupted", "TuneConfig", "TuneResult", "Tuner", "gain_space_for",
-           "tune"]
+           "GainSpace", "Interrupted", "ParetoResult", "TuneConfig", "TuneResult", "Tuner",
+           "gain_space_for", "pareto_front", "tune"]
 
 
 class _CallableModule(types.ModuleType):
