@@ -237,13 +237,15 @@ def bench_sensing(quick: bool) -> list[dict[str, Any]]:
     g = controller.default_gains()
     keys = jax.random.split(jax.random.PRNGKey(0), batch)
     q0 = np.asarray(ref.sample(jnp.zeros(1)).q[0])
-    s0 = jnp.array([q0[0] + 0.05, q0[1], 0.0, 0.0, 0.0])
     chains: dict[str, Any] = {"ideal (no chain)": None}
     for est in ("passthrough", "alpha-beta", "ekf"):
         chains[est] = PAPER_REALISTIC.replace(estimator=est)
 
     def make(sensing: Any) -> Any:
         def one(key: Any) -> Any:
+            # each run starts elsewhere: a batch of identical runs would not be batched
+            s0 = jnp.array([q0[0] + 0.05, q0[1], 0.0, 0.0, 0.0]).at[0].add(
+                0.01 * jax.random.normal(key, ()))
             rt = W.rollout_terms(controller, g, params, ref, t_final=t_final, dt=1e-3,
                                  state0=s0, sensing=sensing, sensor_key=key)
             return rt.terms["track"]

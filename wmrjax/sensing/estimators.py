@@ -796,18 +796,24 @@ class EKF:
         Rm = jnp.diag(jnp.asarray(eparams.fix_std, dtype) ** 2)
         past = _need(estate.hist, "EKFState.hist")[0] if d else x[0:3]
         z = _get(reading, "fix").astype(dtype) + (x[0:3] - past)
-        x_u, P_u, nu, S = kf_update(lambda s: s[0:3], x, P, z, Rm, residual=_pose_residual)
         new = jnp.asarray(_get(reading, "fix_new"), bool)
-        x_next = jnp.where(new, x_u, x)
-        P_next = jnp.where(new, P_u, P)
+
+        def update(_: Any) -> tuple[Array, Array, Array, Array]:
+            return kf_update(lambda s: s[0:3], x, P, z, Rm, residual=_pose_residual)
+
+        def keep(_: Any) -> tuple[Array, Array, Array, Array]:
+            return x, P, estate.innovation.astype(dtype), estate.innovation_cov.astype(dtype)
+
+        # A branch, not a select: the fix arrives at the same samples in every run of a
+        # batch (``fix_new`` depends on the sample index only, which the rollout keeps
+        # unbatched), so under vmap only the samples with a fix pay for the update.
+        x_next, P_next, nu, S = jax.lax.cond(new, update, keep, None)
         hist = None
         if d:
             shift = x_next[0:3] - x[0:3]
             hist = jnp.concatenate([_need(estate.hist, "EKFState.hist")[1:] + shift,
                                     x_next[None, 0:3]], axis=0)
-        state = EKFState(x=x_next, P=P_next, hist=hist,
-                         innovation=jnp.where(new, nu, estate.innovation),
-                         innovation_cov=jnp.where(new, S, estate.innovation_cov))
+        state = EKFState(x=x_next, P=P_next, hist=hist, innovation=nu, innovation_cov=S)
         x_hat = jnp.concatenate([x_next[0:3], self._velocity(suite, x_next, u, nominal)])
         return x_hat, state
 
