@@ -382,7 +382,7 @@ def _run_ekf(est: EKF, eparams, suite, data, dtype=jnp.float64):
 
 @pytest.fixture(scope="module")
 def ensemble():
-    est = EKF(speed_rel=0.0)  # the synthetic truth has no radius error
+    est = EKF(scale_std=0.0)  # the synthetic truth has no radius error
     ep = est.params(SUITE, NOMINAL, TC, jnp.float64)
     data = _synthetic(ep, SUITE, n_runs=1000, n_samples=400, seed=5)
     out = [np.asarray(a) for a in _run_ekf(est, ep, SUITE, data)]
@@ -428,7 +428,7 @@ def test_ekf_innovations_are_white_on_a_1000_run_ensemble(ensemble):
 def test_ekf_without_a_gyro_has_three_states_and_is_consistent():
     suite = SensorSuite(encoders=Encoders(counts_per_rev=2048),
                         fix=PositionFix(rate=10.0, std=(0.01, 0.01, 0.02)))
-    est = EKF(speed_rel=0.0)  # the synthetic truth has no radius error
+    est = EKF(scale_std=0.0)  # the synthetic truth has no radius error
     ep = est.params(suite, NOMINAL, TC, jnp.float64)
     assert ep.gyro_std is None and ep.bias_walk is None
     data = _synthetic(ep, suite, n_runs=400, n_samples=300, seed=6)
@@ -446,7 +446,7 @@ def test_ekf_latency_compensation_removes_the_lag(latency):
     filter that ignored the latency would lag by about v d tc = 1.2 to 2.8 cm."""
     suite = SensorSuite(encoders=Encoders(counts_per_rev=1024), gyro=Gyro(0.005, 0.0, 0.0),
                         fix=PositionFix(rate=20.0, latency=latency, std=(0.01, 0.01, 0.02)))
-    est = EKF(speed_rel=0.0)  # the synthetic truth has no radius error
+    est = EKF(scale_std=0.0)  # the synthetic truth has no radius error
     ep = est.params(suite, NOMINAL, TC, jnp.float64)
     data = _synthetic(ep, suite, n_runs=2, n_samples=2500, seed=7, exact=True,
                       start_offset=np.array([0.05, -0.03, 0.05]))
@@ -478,7 +478,7 @@ def _grad_problem():
     suite = SensorSuite(encoders=Encoders(counts_per_rev=1024),
                         gyro=Gyro(noise_density=0.005, bias_walk=0.002, bias_std=0.02),
                         fix=PositionFix(rate=20.0, latency=0.02, std=(0.01, 0.01, 0.02)))
-    est = EKF(speed_rel=0.0)  # the synthetic truth has no radius error
+    est = EKF(scale_std=0.0)  # the synthetic truth has no radius error
     ep = est.params(suite, NOMINAL, TC, jnp.float64)
     data = _synthetic(ep, suite, n_runs=1, n_samples=300, seed=9)
     truth = jnp.asarray(data["state"][0, :, 0:3])
@@ -521,7 +521,7 @@ def test_gradients_through_the_ekf_match_central_differences():
 
 
 def test_ekf_runs_in_float32():
-    est = EKF(speed_rel=0.0)  # the synthetic truth has no radius error
+    est = EKF(scale_std=0.0)  # the synthetic truth has no radius error
     ep = est.params(SUITE, NOMINAL, TC, jnp.float32)
     data = _synthetic(est.params(SUITE, NOMINAL, TC, jnp.float64), SUITE, n_runs=8,
                       n_samples=2000, seed=11)
@@ -633,3 +633,29 @@ def test_estimator_options_are_validated():
     assert hash(AlphaBeta(alpha=0.5, beta=0.2)) == hash(AlphaBeta(alpha=0.5, beta=0.2))
     assert AlphaBeta(ideal_std=[0.1, 0.1, 0.1]).ideal_std == (0.1, 0.1, 0.1)  # type: ignore
     assert EKF(speed_floor=0) == EKF(speed_floor=0.0)
+
+
+def test_the_scale_state_learns_a_wrong_wheel_radius():
+    """Odometry from a model whose wheel radius is off by a few per cent (each run its own
+    error, as the ``paper`` scenario draws it): the scale state converges to the error
+    within its reported uncertainty, and the pose estimate beats the filter without it."""
+    n_runs, n_samples = 200, 600
+    bare = EKF(scale_std=0.0)
+    ep0 = bare.params(SUITE, NOMINAL, TC, jnp.float64)
+    data = _synthetic(ep0, SUITE, n_runs=n_runs, n_samples=n_samples, seed=9)
+    s_true = np.random.default_rng(3).uniform(-0.03, 0.03, n_runs)
+    # the true forward speed is (1 + s) times what the nominal radius makes of the wheels
+    data = {**data, "wheel": data["wheel"] / (1.0 + s_true[:, None, None])}
+    scaled = EKF(scale_std=0.03)
+    ep = scaled.params(SUITE, NOMINAL, TC, jnp.float64)
+    assert scaled.n_states(SUITE) == 5
+    _, x, P, _, _ = (np.asarray(a) for a in _run_ekf(scaled, ep, SUITE, data))
+    _, x0, _, _, _ = (np.asarray(a) for a in _run_ekf(bare, ep0, SUITE, data))
+    z = (x[:, -1, 4] - s_true) / np.sqrt(P[:, -1, 4, 4])
+    assert np.mean(np.abs(z) < 3.0) > 0.95  # within its own uncertainty
+    assert np.sqrt(np.mean(P[:, -1, 4, 4])) < 0.01  # and it learned (prior 0.03)
+
+    def pos_rms(xx):
+        return np.sqrt(np.mean(np.sum((xx[:, 100:, 0:2] - data["state"][:, 100:, 0:2]) ** 2, -1)))
+
+    assert pos_rms(x) < 0.9 * pos_rms(x0)

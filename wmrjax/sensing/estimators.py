@@ -54,13 +54,14 @@ nominal, tc) -> (x_hat0, state)`` and ``step(eparams, suite, state, reading, nom
   sensors): the optimal filter for a target of piecewise-constant white acceleration seen
   through white position noise.
 * :class:`EKF`: an extended Kalman filter on the robot's own kinematics (needs encoders and
-  a fix; a gyro is optional). State ``(X, Y, theta[, b])`` with ``b`` the gyro bias (rad/s)
-  when there is a gyro and ``with_bias``. Prediction every sample from the inputs of the
+  a fix; a gyro is optional). State ``(X, Y, theta[, b][, s])`` with ``b`` the gyro bias
+  (rad/s) when there is a gyro and ``with_bias``, and ``s`` the odometry's scale error
+  (dimensionless: the forward speed is ``(1 + s) v``) when ``scale_std > 0``. Prediction every sample from the inputs of the
   sample (encoder speeds, gyro), midpoint heading over the period::
 
       theta_m = theta + omega tc/2
       X += tc (-v sin theta_m - a omega cos theta_m),  Y += tc (v cos theta_m - a omega sin theta_m)
-      theta += tc omega,   b += 0
+      theta += tc omega,   b += 0,   s += 0          (v = (1 + s) R (w_R + w_L) / 2)
 
   Process noise: the input noise mapped through the input Jacobian ``G = df/du``,
   ``Q = G diag(s_w^2, s_w^2[, s_g^2]) G^T`` (+ ``bias_walk^2 tc`` on ``b``). Fix update
@@ -82,11 +83,12 @@ the speed errors as white although differenced quantisation errors telescope
 (conservative for the heading drift); the "timing" method (the period's mean speed
 whenever two edges fall in it) and infinite resolution get the floor alone. The floor
 stands for what the quantisation model leaves out and keeps the covariance
-well-conditioned. ``speed_rel`` adds a std proportional to each measured wheel speed,
-``speed_rel |w|``: a wheel radius the model gets wrong by a few per cent, or slip, makes
-an odometry error that grows with the distance driven (the ``paper`` scenario draws the
-radius within +-2 %); without it the filter trusts the odometry too much and lets the
-drift between fixes build up. ``gyro_std = sqrt(noise_density^2/tc + rate_floor^2)``;
+well-conditioned. The scale state ``s`` (prior std ``scale_std``, 2 % by default: the
+``paper`` scenario draws the wheel radius within +-2 %) is what a radius the model gets
+wrong does to the odometry: a *bias* of the forward speed, not white noise. As white
+noise it would average out between fixes, and the filter, trusting the odometry, would
+let the drift build up between the rare fixes (an error of ~1 cm from 1 cm fixes at
+10 Hz on the Pioneer 3-DX's ``paper`` runs); as a state the fixes estimate it. ``gyro_std = sqrt(noise_density^2/tc + rate_floor^2)``;
 ``fix_std = sqrt(std^2 + fix_floor^2)`` per channel; ``bias_walk``, ``bias_std`` are the
 gyro's own.
 
@@ -603,8 +605,8 @@ class EKFParams:
 
     Attributes:
         wheel_speed_std: () rad/s, white noise of each encoder wheel speed.
-        speed_rel: () dimensionless, a further std ``speed_rel |w|`` of each measured
-            wheel speed ``w`` (radius error, slip).
+        scale_std: () dimensionless, the prior std of the odometry scale error ``s``
+            (``None`` without a scale state).
         gyro_std: () rad/s per sample, white gyro noise (``None`` without a gyro).
         bias_walk: () rad/s/sqrt(s), the gyro bias random walk (``None`` without a bias state).
         bias_std: () rad/s, the std of the initial bias (``None`` without a bias state).
@@ -612,7 +614,7 @@ class EKFParams:
     """
 
     wheel_speed_std: Array
-    speed_rel: Array
+    scale_std: Array | None
     gyro_std: Array | None
     bias_walk: Array | None
     bias_std: Array | None
@@ -647,8 +649,8 @@ class EKF:
         with_bias: estimate the gyro bias as a fourth state (when the suite has a gyro).
         speed_floor: rad/s, added in quadrature to the encoders' quantisation std in the
             default ``wheel_speed_std`` (>= 0).
-        speed_rel: the default ``speed_rel`` (>= 0; 0.02, the ``paper`` scenario's radius
-            spread).
+        scale_std: the prior std of the odometry scale state (>= 0; 0 leaves the state
+            out; 0.02, the ``paper`` scenario's radius spread).
         rate_floor: rad/s, the same for the default ``gyro_std`` (>= 0).
         fix_floor: (m, m, rad), the same for the default ``fix_std`` (> 0: an exact fix
             would make the innovation covariance singular).
@@ -659,7 +661,7 @@ class EKF:
 
     with_bias: bool = True
     speed_floor: float = 0.01
-    speed_rel: float = 0.02
+    scale_std: float = 0.02
     rate_floor: float = 1e-3
     fix_floor: float = 1e-4
 
@@ -669,8 +671,8 @@ class EKF:
                              "true or false")
         object.__setattr__(self, "speed_floor", _finite_nonneg(
             "EKF", "speed_floor", self.speed_floor, "rad/s", positive=False))
-        object.__setattr__(self, "speed_rel", _finite_nonneg(
-            "EKF", "speed_rel", self.speed_rel, "(dimensionless)", positive=False))
+        object.__setattr__(self, "scale_std", _finite_nonneg(
+            "EKF", "scale_std", self.scale_std, "(dimensionless)", positive=False))
         object.__setattr__(self, "rate_floor", _finite_nonneg(
             "EKF", "rate_floor", self.rate_floor, "rad/s", positive=False))
         object.__setattr__(self, "fix_floor", _finite_nonneg(
@@ -686,8 +688,15 @@ class EKF:
         """Whether the state carries a gyro bias (a gyro and ``with_bias``)."""
         return self.with_bias and suite.gyro is not None
 
+    def has_scale(self) -> bool:
+        """Whether the state carries the odometry scale error (``scale_std > 0``)."""
+        return self.scale_std > 0.0
+
+    def _i_scale(self, suite: SensorSuite) -> int:
+        return 3 + int(self.has_bias(suite))
+
     def n_states(self, suite: SensorSuite) -> int:
-        return 4 if self.has_bias(suite) else 3
+        return 3 + int(self.has_bias(suite)) + int(self.has_scale())
 
     def params(self, suite: Suite, nominal: Any, tc: float, dtype: Any = None) -> EKFParams:
         """Defaults consistent with the sensors (see the module docstring)."""
@@ -706,7 +715,8 @@ class EKF:
             if self.has_bias(suite):
                 bias_walk = arr(suite.gyro.bias_walk)
                 bias_std = arr(suite.gyro.bias_std)
-        return EKFParams(wheel_speed_std=arr(wheel), speed_rel=arr(self.speed_rel),
+        return EKFParams(wheel_speed_std=arr(wheel),
+                         scale_std=arr(self.scale_std) if self.has_scale() else None,
                          gyro_std=gyro, bias_walk=bias_walk,
                          bias_std=bias_std,
                          fix_std=arr(tuple(math.sqrt(s**2 + self.fix_floor**2)
@@ -732,7 +742,7 @@ class EKF:
         R, l, a = _nominal(nominal, dtype)
 
         def f(x: Array, u: Array) -> Array:
-            v = 0.5 * R * (u[0] + u[1])
+            v = self._speed(suite, x, u, R)
             omega = self._omega(suite, x, u, R, l)
             th_m = x[2] + (0.5 * tc) * omega
             s, c = jnp.sin(th_m), jnp.cos(th_m)
@@ -742,28 +752,35 @@ class EKF:
 
         return f
 
+    def _speed(self, suite: SensorSuite, x: Array, u: Array, R: Array) -> Array:
+        """The forward speed from the wheel speeds, scaled by ``1 + s`` with a scale state."""
+        v = 0.5 * R * (u[0] + u[1])
+        return v * (1.0 + x[self._i_scale(suite)]) if self.has_scale() else v
+
     def _velocity(self, suite: SensorSuite, x: Array, u: Array, nominal: Any) -> Array:
         R, l, a = _nominal(nominal, x.dtype)
-        v = 0.5 * R * (u[0] + u[1])
+        v = self._speed(suite, x, u, R)
         return _com_velocity(x[2], v, self._omega(suite, x, u, R, l), a)
 
     # -- the filter -----------------------------------------------------------------------
 
     def init(self, eparams: EKFParams, suite: Suite, reading0: Reading, nominal: Any,
              tc: float) -> tuple[Array, EKFState]:
-        """The first fix's pose with the fix's covariance (bias 0 with ``bias_std^2``)."""
+        """The first fix's pose with the fix's covariance (bias and scale 0 with their
+        prior variances ``bias_std^2``, ``scale_std^2``)."""
         self.check(suite)
         assert isinstance(suite, SensorSuite)
         _, d = _fix_timing(suite, tc)
         pose = _get(reading0, "fix")
         dtype = pose.dtype
         fix_var = jnp.asarray(eparams.fix_std, dtype) ** 2
-        if self.has_bias(suite):
-            x = jnp.concatenate([pose, jnp.zeros(1, dtype)])
-            var = jnp.concatenate([fix_var, jnp.reshape(
-                jnp.asarray(eparams.bias_std, dtype) ** 2, (1,))])
-        else:
-            x, var = pose, fix_var
+        x, var = pose, fix_var
+        extra = ([eparams.bias_std] if self.has_bias(suite) else []) + (
+            [eparams.scale_std] if self.has_scale() else [])
+        if extra:
+            x = jnp.concatenate([pose, jnp.zeros(len(extra), dtype)])
+            var = jnp.concatenate([fix_var, jnp.stack(
+                [jnp.asarray(e, dtype) ** 2 for e in extra])])
         hist = jnp.broadcast_to(pose, (d, 3)) if d else None
         state = EKFState(x=x, P=jnp.diag(var), hist=hist, innovation=jnp.zeros(3, dtype),
                          innovation_cov=jnp.diag(fix_var))
@@ -781,8 +798,7 @@ class EKF:
         f = self.motion(suite, nominal, tc, dtype)
         u = self._inputs(suite, reading).astype(dtype)
         # process noise: the input noise through G = df/du (+ the bias walk)
-        u_var = (jnp.asarray(eparams.wheel_speed_std, dtype) ** 2
-                 + (jnp.asarray(eparams.speed_rel, dtype) * u[0:2]) ** 2)
+        u_var = jnp.full(2, jnp.asarray(eparams.wheel_speed_std, dtype) ** 2)
         if suite.gyro is not None:
             u_var = jnp.concatenate([u_var, jnp.reshape(
                 jnp.asarray(eparams.gyro_std, dtype) ** 2, (1,))])
