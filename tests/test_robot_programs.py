@@ -117,7 +117,6 @@ def test_each_builtin_robot_tracks_its_circle_and_figure_eight_within_its_limits
     error after settling is a small fraction of the path's size."""
     from wmrjax.montecarlo import evaluate
     from wmrjax.robots import path_scale
-
     from wmrjax.sensing import Sensing
 
     robot = builtin_robot(name)

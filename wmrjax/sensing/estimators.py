@@ -56,8 +56,9 @@ nominal, tc) -> (x_hat0, state)`` and ``step(eparams, suite, state, reading, nom
 * :class:`EKF`: an extended Kalman filter on the robot's own kinematics (needs encoders and
   a fix; a gyro is optional). State ``(X, Y, theta[, b][, s])`` with ``b`` the gyro bias
   (rad/s) when there is a gyro and ``with_bias``, and ``s`` the odometry's scale error
-  (dimensionless: the forward speed is ``(1 + s) v``) when ``scale_std > 0``. Prediction every sample from the inputs of the
-  sample (encoder speeds, gyro), midpoint heading over the period::
+  (dimensionless: the forward speed is ``(1 + s) v``) when ``scale_std > 0``. Prediction
+  every sample from the inputs of the sample (encoder speeds, gyro), midpoint heading over
+  the period::
 
       theta_m = theta + omega tc/2
       X += tc (-v sin theta_m - a omega cos theta_m),  Y += tc (v cos theta_m - a omega sin theta_m)
@@ -88,7 +89,8 @@ well-conditioned. The scale state ``s`` (prior std ``scale_std``, 2 % by default
 wrong does to the odometry: a *bias* of the forward speed, not white noise. As white
 noise it would average out between fixes, and the filter, trusting the odometry, would
 let the drift build up between the rare fixes (an error of ~1 cm from 1 cm fixes at
-10 Hz on the Pioneer 3-DX's ``paper`` runs); as a state the fixes estimate it. ``gyro_std = sqrt(noise_density^2/tc + rate_floor^2)``;
+10 Hz on the Pioneer 3-DX's ``paper`` runs); as a state the fixes estimate it.
+``gyro_std = sqrt(noise_density^2/tc + rate_floor^2)``;
 ``fix_std = sqrt(std^2 + fix_floor^2)`` per channel; ``bias_walk``, ``bias_std`` are the
 gyro's own.
 
