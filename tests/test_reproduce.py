@@ -3,6 +3,8 @@ with the full ``python -m tuning.reproduce`` run), the representative runs, the 
 written from it, the degradation of FL under the ``paper`` scenario, the claim logic
 itself, the bounded case (torque limits and an initial offset: the applied torque never
 exceeds the limit, its claims are recorded apart, the unbounded records do not change),
+the sensed case (a sensing chain's estimate in the loop: its records, the estimate's
+errors, the side-by-side verdicts, the first table unchanged by it),
 and the command line's options and errors."""
 
 from __future__ import annotations
@@ -24,6 +26,14 @@ from wmrjax.montecarlo import ensemble_metrics
 from wmrjax.plant.actuators import Actuators
 from wmrjax.plant.paths import path_demand
 from wmrjax.plant.reference import get_reference
+from wmrjax.sensing import (
+    PAPER_REALISTIC,
+    Encoders,
+    PassThrough,
+    PositionFix,
+    Sensing,
+    SensorSuite,
+)
 from wmrjax.uncertainty.scenarios import get_scenario
 
 #: Runs per controller of the reduced 'paper' ensemble (the full run has 200).
@@ -44,13 +54,24 @@ SAMPLE_SENSITIVE = {"C6"}
 
 @pytest.fixture(scope="module")
 def reduced():
-    """The reduced reproduction, with the default bounded case."""
-    return R.reproduce(N_REDUCED, seed=0, chunk=N_REDUCED, progress=False)
+    """The reduced reproduction, with the default bounded case (the sensed case is
+    :func:`sensed`)."""
+    return R.reproduce(N_REDUCED, seed=0, chunk=N_REDUCED, progress=False, sensed=None)
 
 
 @pytest.fixture(scope="module")
 def unbounded(reduced):
     """The same without the bounded case (every program is compiled by ``reduced``)."""
+    return R.reproduce(N_REDUCED, seed=0, chunk=N_REDUCED, progress=False, bounded=None,
+                       sensed=None)
+
+
+@pytest.fixture(scope="module")
+def sensed(reduced):
+    """The reduced reproduction with the default sensed case and no bounded case (the
+    first table's programs are compiled by ``reduced``; without the sensed case it is
+    ``unbounded``). Its records, not its verdicts, are tested: the full run's are in
+    docs/claims.md."""
     return R.reproduce(N_REDUCED, seed=0, chunk=N_REDUCED, progress=False, bounded=None)
 
 
@@ -240,6 +261,9 @@ def test_bounded_case_refuses_bad_fields(kwargs, fragment):
     ({"settle_time": 50.0}, "settle_time=50.0"), ({"dt": 0.0}, "dt=0.0"),
     ({"ablation_runs": 0}, "ablation_runs=0"), ({"bounded": "x"}, "bounded='x'"),
     ({"bounded": R.BoundedCase(Actuators(torque_limit=0.05))}, "needs a torque of 0.181"),
+    ({"sensed": "x"}, "sensed='x'"), ({"sensed": PAPER_REALISTIC}, "sensed=Sensing"),
+    # the 100 Hz fix is not a whole number of 4 ms samples
+    ({"dt": 0.004, "bounded": None}, "at the control period 0.004 s: SensorSuite.fix.rate="),
 ])
 def test_reproduce_refuses_bad_arguments_before_running(kwargs, fragment, monkeypatch):
     monkeypatch.setattr(R, "evaluate", lambda *a, **k: pytest.fail("ran"))
@@ -317,6 +341,11 @@ def test_claim_logic_on_synthetic_numbers():
     (["--bounded-offset", "0.1"], ["--bounded-offset='0.1'", "2 numbers"]),
     (["--no-bounded", "--bounded-torque", "2"], ["--no-bounded", "one of them"]),
     (["--bounded-torque", "0.05"], ["needs a torque of 0.181 N m", "torque_limit=0.05"]),
+    (["--sensed", "ideal"], ["--sensed='ideal' is the ideal chain", "paper-realistic"]),
+    (["--sensed", "paper"], ["--sensed='paper' is neither a sensing preset nor a sensing "
+                             "file", "allowed: a sensing preset (paper-realistic)"]),
+    (["--sensed", "missing.toml"], ["--sensed: sensing file 'missing.toml' does not exist"]),
+    (["--no-sensed", "--sensed", "paper-realistic"], ["--no-sensed", "one of them"]),
 ])
 def test_reproduce_cli_bad_options(argv, fragments, tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(rp, "reproduce", lambda *a, **k: pytest.fail("ran"))
@@ -381,3 +410,195 @@ def test_reproduce_cli_writes_both_tables(reduced, tmp_path, capsys, monkeypatch
     assert (out / "runs.csv").read_text() == reduced.runs_csv()
     assert printed.index("Claims of section V") < printed.index("Bounded torques (|T| <= 1 N m")
     assert "verdicts, bounded: C1 " in printed
+
+
+# ------------------------------------------------------------------------- sensed case
+def _cells(md: str, first: str) -> list[str]:
+    """The cells of the Markdown row that starts with ``| first |``."""
+    row = next(line for line in md.splitlines() if line.startswith(f"| {first} |"))
+    return [c.strip() for c in re.split(r"(?<!\\)\|", row)[1:-1]]
+
+
+def test_sensed_case_records_have_every_claim_and_the_estimates_errors(sensed):
+    sd = sensed.sensed
+    assert sd is not None and sd.case == R.DEFAULT_SENSED
+    assert sd.case.sensing == PAPER_REALISTIC
+    rec = sensed.claims_record()["sensed"]
+    json.dumps(rec, allow_nan=False)
+    assert [c["id"] for c in rec["claims"]] == [f"C{i}" for i in range(1, 8)]
+    assert rec["verdicts"] == cl.verdicts(rec["claims"]) == sd.verdicts()
+    assert Sensing.from_dict(rec["case"]["sensing"]) == PAPER_REALISTIC
+    assert rec["case"]["describe"] == "encoders+gyro+fix, ekf"
+    assert sensed.config()["sensing"] == "ideal, passthrough"
+    # the claims module's records on the sensed metrics; C6/C7 notes gain the estimate's
+    direct = cl.evaluate_claims(sd.nominal, {c: r.metrics for c, r in sd.paper.items()})
+    for got, ref in zip(rec["claims"], direct, strict=True):
+        assert {**got, "note": ""} == {**ref, "note": ""}
+        if got["id"] in R.SENSED_CLAIMS:
+            assert got["note"].startswith(ref["note"]) and "estimate" in got["note"]
+        else:
+            assert got["note"] == ref["note"]
+    # the estimate's errors: present on the sensed runs only, finite and > 0 (the sensors
+    # are noisy even on 'nominal'), and the summary's medians are those of the runs
+    errs = rec["estimate_errors"]
+    for c in R.CONTROLLERS:
+        assert sd.paper[c].n_runs == N_REDUCED
+        for m in (sd.nominal[c], sd.paper[c].metrics):
+            assert not np.asarray(m["diverged"]).any()
+            for k, _, _ in R.ESTIMATE_METRICS:
+                v = np.asarray(m[k], dtype=np.float64)
+                assert np.all(np.isfinite(v)) and np.all(v > 0), (c, k)
+        assert "rms_estimate_pos" not in sensed.paper[c].metrics
+        assert "rms_estimate_pos" not in sensed.nominal[c]
+        pos = np.asarray(sd.paper[c].metrics["rms_estimate_pos"])
+        assert errs[c]["paper_median_rms_estimate_pos_m"] == pytest.approx(np.median(pos))
+        assert errs[c]["nominal_rms_estimate_pos_m"] == pytest.approx(
+            float(sd.nominal[c]["rms_estimate_pos"][0]))
+    summary = sensed.summary()["sensed"]
+    json.dumps(summary, allow_nan=False)
+    assert summary["case"] == rec["case"] and summary["estimate_errors"] == errs
+    for c in R.CONTROLLERS:
+        assert summary["controllers"][c]["n_runs"] == N_REDUCED
+        assert "rms_estimate_pos" in summary["controllers"][c]["stats"]
+
+
+def test_sensed_runs_are_the_chains_runs_on_the_same_keys(sensed):
+    """Run 0 of the sensed 'paper' ensemble, re-simulated alone with the chain and key 0:
+    the same metrics, and the estimate's position error re-derived in NumPy from its
+    recorded estimate; the sensing changed what the controller did."""
+    fl, gains, _ = sensed.entries["fl"]
+    traj = R.single_run(fl, gains, get_scenario("paper"), sensed.keys[0], sensed.robot,
+                        sensed.reference, R.T_FINAL, R.DT, None, PAPER_REALISTIC)
+    m = sensed.sensed.paper["fl"].metrics
+    got = summarise(traj, R.SETTLE)
+    for k in ("rms_pos", "rms_torque_R", "chattering_index", "rms_estimate_pos"):
+        np.testing.assert_allclose(np.asarray(got[k]), m[k][0], rtol=1e-9, err_msg=k)
+    d = np.asarray(traj.estimate)[:, 0:2] - np.asarray(traj.state)[:, 0:2]
+    np.testing.assert_allclose(np.sqrt(np.mean(np.sum(d ** 2, axis=1))),
+                               m["rms_estimate_pos"][0], rtol=1e-9)
+    ideal = sensed.paper["fl"].metrics
+    assert not np.allclose(m["chattering_index"], ideal["chattering_index"], rtol=1e-3)
+
+
+def test_sensed_section_shows_both_verdicts_and_the_numbers(sensed):
+    section = sensed.sensed_markdown()
+    assert sensed.claims_markdown().endswith(section)
+    assert section.startswith("## Sensing: ideal vs encoders+gyro+fix, ekf")
+    assert f"n = {N_REDUCED} runs" in section
+    ideal, real = sensed.verdicts(), sensed.sensed.verdicts()
+    word = lambda v: "**yes**" if v else "**no**"  # noqa: E731
+    for cid in cl.CRITERIA:
+        cells = _cells(section, cid)
+        assert cells[2] == word(ideal[cid])
+        assert cells[3] == word(real[cid]) + (" (changed)" if real[cid] != ideal[cid] else "")
+    # the numbers of C6 and C7, per chain and controller, are the claim records' measured
+    recs = [{c["id"]: c for c in sensed.claims}, {c["id"]: c for c in sensed.sensed.claims}]
+    for first, cid, key, scale in (("C6 (c) chattering", "C6",
+                                    "median_chattering_index_Nm_per_s", 1.0),
+                                   ("C6 (a) spread", "C6", "p95_rms_pos_settled_m", 1e3),
+                                   ("C7 RMS torque", "C7", "median_rms_torque_R_Nm", 1.0)):
+        cells = _cells(section, first)[2:]
+        assert len(cells) == 2 * len(R.CONTROLLERS)
+        for i, r in enumerate(recs):
+            for j, c in enumerate(R.CONTROLLERS):
+                v = r[cid]["measured"][key].get(c)
+                cell = cells[i * len(R.CONTROLLERS) + j]
+                assert cell.split(" ")[0] == ("-" if v is None else f"{scale * v:.3g}")
+        if cid == "C6":
+            part = {"C6 (c) chattering": "c_chattering", "C6 (a) spread": "a_spread"}[first]
+            assert cells[2].endswith("(yes)" if recs[0]["C6"]["parts"][part] else "(no)")
+    for c in ("FL", "SMC (sign)", "FSMC (exact)"):
+        assert f"\n| {c} |" in section  # the estimate's errors, one row per controller
+    assert "the position fix alone has 2.83 mm RMS" in section
+
+
+def test_the_first_table_does_not_depend_on_the_sensed_case(sensed, unbounded):
+    sensed_off = unbounded
+    assert sensed_off.sensed is None
+    dump = lambda d: json.dumps(d, sort_keys=True, allow_nan=False)  # noqa: E731
+    summary, record = sensed.summary(), sensed.claims_record()
+    assert summary.pop("sensed") and record.pop("sensed")
+    assert dump(summary) == dump(sensed_off.summary())
+    assert dump(record) == dump(sensed_off.claims_record())
+    assert sensed.runs_csv() == sensed_off.runs_csv()
+    md = sensed_off.claims_markdown()
+    assert sensed.claims_markdown() == md + "\n" + sensed.sensed_markdown()
+    assert "## Sensing" not in md
+    for c in R.CONTROLLERS:  # the first table's runs themselves, bit for bit
+        np.testing.assert_array_equal(sensed.representative_trajectories[c].torque,
+                                      sensed_off.representative_trajectories[c].torque)
+        np.testing.assert_array_equal(sensed.nominal_trajectories[c].torque,
+                                      sensed_off.nominal_trajectories[c].torque)
+    with pytest.raises(ValueError, match="sensed=None"):
+        sensed_off.sensed_markdown()
+
+
+@pytest.mark.parametrize("sensing, fragment", [
+    (Sensing(), "SensedCase.sensing=Sensing(sensors=IdealSensors()"),
+    ("ekf", "SensedCase.sensing='ekf'"),
+    (None, "SensedCase.sensing=None"),
+])
+def test_sensed_case_refuses_the_ideal_chain_and_non_sensing(sensing, fragment):
+    with pytest.raises(ValueError, match=re.escape(fragment)) as err:
+        R.SensedCase(sensing)
+    assert "allowed: a wmrjax.sensing.Sensing other than the ideal chain" in str(err.value)
+    R.SensedCase(Sensing(delay=1))  # ideal sensors, but delayed: not the ideal chain
+
+
+def test_reproduce_cli_sensed_options_reach_reproduce(tmp_path, monkeypatch):
+    seen = {}
+
+    def fake(*args, **kwargs):
+        seen.update(kwargs)
+        raise _Stop
+
+    monkeypatch.setattr(rp, "reproduce", fake)
+    file = tmp_path / "sensing.json"
+    file.write_text(json.dumps({"estimator": "passthrough", "delay": 2,
+                                "encoders": {"counts_per_rev": 1024, "speed": "difference"},
+                                "fix": {"rate": 50.0, "latency": 0.02,
+                                        "std": [0.001, 0.001, 0.005]}}))
+    want = R.SensedCase(Sensing(SensorSuite(Encoders(1024, "difference"), None,
+                                            PositionFix(50.0, 0.02, (0.001, 0.001, 0.005))),
+                                PassThrough(), delay=2))
+    for argv, expected in (([], R.DEFAULT_SENSED), (["--no-sensed"], None),
+                           (["--sensed", "paper-realistic"], R.DEFAULT_SENSED),
+                           (["--sensed", str(file)], want)):
+        seen.clear()
+        with pytest.raises(_Stop):
+            rp.main([*argv, "--out", str(tmp_path / "o")])
+        assert seen["sensed"] == expected, argv
+
+
+def test_reproduce_cli_refuses_bad_sensing_files(tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(rp, "reproduce", lambda *a, **k: pytest.fail("ran"))
+    ideal, fast = tmp_path / "ideal.toml", tmp_path / "fast.toml"
+    ideal.write_text('sensors = "ideal"\n')
+    fast.write_text('estimator = "ekf"\n[encoders]\ncounts_per_rev = 2048\n'
+                    '[fix]\nrate = 300.0\n')  # 300 Hz: not a whole number of 1 ms samples
+    for path, frag in ((ideal, "is the ideal chain"),
+                       (fast, "at the control period 0.001 s")):
+        assert rp.cli(["--out", str(tmp_path / "o"), "--sensed", str(path)]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and "--sensed" in err and frag in err, err
+    assert not (tmp_path / "o").exists()
+
+
+def test_reproduce_cli_writes_the_sensed_section(sensed, tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(rp, "reproduce", lambda *a, **k: sensed)
+    out = tmp_path / "o"
+    assert rp.main(["--out", str(out), "--quick", "--no-bounded"]) == 0
+    printed = capsys.readouterr().out
+    roundtrip = lambda d: json.loads(json.dumps(d))  # noqa: E731
+    assert (out / "claims.md").read_text() == sensed.claims_markdown()
+    assert json.loads((out / "claims.json").read_text())["sensed"] == roundtrip(
+        sensed.claims_record()["sensed"])
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["sensed"] == roundtrip(sensed.summary()["sensed"])
+    assert (out / "runs.csv").read_text() == sensed.runs_csv()
+    assert printed.index("Claims of section V") < printed.index(
+        "Sensed (encoders+gyro+fix, ekf):")
+    v, w = sensed.verdicts(), sensed.sensed.verdicts()
+    yn = lambda b: "yes" if b else "no"  # noqa: E731
+    assert ("verdicts, ideal -> encoders+gyro+fix, ekf: "
+            + ", ".join(f"{k} {yn(v[k])} -> {yn(w[k])}" for k in v)) in printed

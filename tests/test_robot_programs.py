@@ -171,7 +171,7 @@ def test_the_reproduction_runs_on_another_robot():
 
     robot = builtin_robot("turtlebot3_burger")
     r = reproduce(2, 0, horizon=2.0, settle_time=1.0, representatives=False, bounded=None,
-                  robot="turtlebot3_burger")
+                  sensed=None, robot="turtlebot3_burger")
     assert r.config()["robot"]["name"] == "turtlebot3_burger"
     assert r.robot == robot.params
     want = robot_gains(r.controllers["fsmc"][0], robot)

@@ -35,6 +35,16 @@ Outputs (in ``--out``, which must be empty unless ``--overwrite``)
   maximum position error), ``torque_psd.png`` (mean one-sided power spectral density of
   the right-wheel torque, Hann window, log-log).
 
+What the controllers see is the robot's sensing chain (``--sensors``, ``--estimator``,
+``--delay``, ``--hold``; :class:`wmrjax.sensing.Sensing`; ideal for the paper's robot: the
+full state plus the scenario's white noise): ``summary.json`` records it in the robot's
+record (``config.robot.sensing``, absent for the ideal chain), and the printed header
+and the line above the tables name it (:meth:`wmrjax.sensing.Sensing.describe`, e.g.
+``encoders+gyro+fix, ekf``). With a sensing chain the metrics include the estimate's own
+errors (``rms_estimate_pos``, ``rms_estimate_heading``, ``rms_estimate_speed``). One call
+runs one chain for every controller; to compare chains, run the program once per
+``--sensors`` with the same ``--seed`` (the same realisations of the scenario).
+
 A table per controller is printed to stdout; a progress bar goes to stderr (quiet when
 stderr is not a terminal or ``WMRJAX_NO_PROGRESS=1``), and one line per controller when
 its ensemble is done. Bad options exit with status 2 and one line naming the option,
@@ -70,7 +80,8 @@ from wmrjax.montecarlo import (
     runs_csv,
 )
 
-__all__ = ["build_parser", "cli", "main", "resolve_controllers", "run_setup", "validate"]
+__all__ = ["build_parser", "cli", "main", "resolve_controllers", "run_setup", "sensing_text",
+           "validate"]
 
 PROG = "python -m tuning.montecarlo"
 
@@ -289,6 +300,15 @@ def config_dict(s: Setup) -> dict[str, Any]:
     }
 
 
+def sensing_text(s: Setup) -> str:
+    """What the controllers of ``s`` see, in a few words
+    (:meth:`wmrjax.sensing.Sensing.describe`; ``"ideal, passthrough"``: the full state
+    plus the scenario's white noise)."""
+    from wmrjax.sensing import Sensing
+
+    return (Sensing() if s.robot is None else s.robot.sensing).describe()
+
+
 def run_setup(s: Setup, *, keep: int = 0, progress: bool = True) -> dict[str, EnsembleResult]:
     """:func:`wmrjax.montecarlo.evaluate` of every controller of ``s`` (the same keys for
     all), split over ``s.mesh``; the first ``keep`` runs kept with their trajectories."""
@@ -354,8 +374,8 @@ def main(argv: list[str] | None = None) -> int:
     if writer:
         print(f"{PROG}: scenario {s.scenario.name!r}, reference {s.reference_name!r}, "
               f"n = {s.n}, seed = {s.seed}, t_final = {s.t_final:g} s, dt = {s.dt:g} s, "
-              f"chunk = {min(chunk_for(s.chunk, dev['devices']), s.n)}{split}",
-              flush=True)
+              f"chunk = {min(chunk_for(s.chunk, dev['devices']), s.n)}{split}, "
+              f"sensing {sensing_text(s)!r}", flush=True)
     figures = writer and not args.no_figures and args.n_paths > 0
     results = run_setup(s, keep=min(args.n_paths, s.n) if figures else 0, progress=writer)
     if not writer:
@@ -363,6 +383,7 @@ def main(argv: list[str] | None = None) -> int:
     summary = build_summary(config_dict(s), results, s.entries)
     summary["throughput"] = {name: res.throughput() for name, res in results.items()}
     summary["machine"] = {**machine_info(), "sharding": dev}
+    print(f"\nsensing of every controller below: {sensing_text(s)}")
     for name in s.names:
         controller = s.entries[name][0]
         opts = ", ".join(f"{k}={v}" for k, v in controller_options(controller).items())

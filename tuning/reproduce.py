@@ -4,6 +4,7 @@ Example::
 
     python -m tuning.reproduce --out /tmp/repro [--n 200] [--seed 0] [--quick] [--overwrite]
         [--bounded-torque 1.0] [--bounded-offset 0.1,0.1 | --no-bounded]
+        [--sensed paper-realistic | --sensed FILE | --no-sensed]
 
 A thin shell over :func:`wmrjax.analysis.reproduction.reproduce` (what is run, with which
 controllers, keys and settings: see that module) and the figures of
@@ -46,6 +47,21 @@ number in those files are the same with or without it, and ``runs.csv`` holds th
 unbounded runs only. A limit under which the paper's path cannot be followed is refused
 before anything runs.
 
+Realistic sensing (a third claims table): unless ``--no-sensed``, the same controllers,
+gains, robot and keys are run again on ``nominal`` (one run) and the ``paper`` ensemble
+with a sensing chain between the plant and the controller, ``--sensed SENSORS``: a preset
+of :data:`wmrjax.sensing.SENSING_PRESETS` other than ``ideal`` [paper-realistic: 2048-count
+wheel encoders, a MEMS rate gyro, a 100 Hz motion-capture fix with 10 ms latency, an EKF]
+or a sensing file (:func:`wmrjax.sensing.load_sensing`)
+(:class:`wmrjax.analysis.reproduction.SensedCase`), and the claims checked again: do C6
+(FSMC more reliable / less chattering than SMC) and C7 hold when the controller sees an
+estimate? That section, a verdict column per sensing chain for every claim, the numbers
+of C6 and C7 under both and the estimate's errors, is printed last and written to
+``claims.md`` (its last section, "Sensing: ..."), ``claims.json`` and ``summary.json``
+(key ``"sensed"``); every other number in those files is the same with or without it, and
+``runs.csv`` and the figures hold the first table's runs only. A chain whose rates do not
+fit the 1 ms control period is refused before anything runs.
+
 Bad options exit with status 2 and one line naming the option, before anything is
 computed.
 """
@@ -61,7 +77,10 @@ from wmrjax.analysis.reproduction import (
     ABLATION_RUNS,
     CONTROLLERS,
     DEFAULT_BOUNDED,
+    DEFAULT_SENSED,
+    DT,
     BoundedCase,
+    SensedCase,
     reproduce,
 )
 from wmrjax.cli.parsing import CliError, OneLineParser, floats, integer, run_cli, run_script
@@ -100,6 +119,41 @@ def bounded_case(args: argparse.Namespace) -> BoundedCase | None:
     return BoundedCase(Actuators(torque_limit=limit), (dx, dy, 0.0, 0.0, 0.0))
 
 
+def sensed_case(args: argparse.Namespace) -> SensedCase | None:
+    """The sensed case of the options (``None`` with ``--no-sensed``), its rates checked
+    against the 1 ms control period; a ``CliError`` naming the option."""
+    from wmrjax.sensing import SENSING_PRESETS, load_sensing
+
+    if args.no_sensed:
+        if args.sensed is not None:
+            raise CliError("--no-sensed and --sensed are both given; allowed: one of them")
+        return None
+    if args.sensed is None:
+        case = DEFAULT_SENSED
+    else:
+        others = ", ".join(k for k, v in SENSING_PRESETS.items() if not v.ideal)
+        allowed = f"allowed: a sensing preset ({others}) or a sensing file (.toml/.json)"
+        if args.sensed in SENSING_PRESETS:
+            sensing = SENSING_PRESETS[args.sensed]
+        elif not args.sensed.lower().endswith((".toml", ".json")):
+            raise CliError(f"--sensed={args.sensed!r} is neither a sensing preset nor a "
+                           f"sensing file; {allowed}")
+        else:
+            try:
+                sensing = load_sensing(args.sensed)
+            except (OSError, ValueError) as err:
+                raise CliError(f"--sensed: {err}") from None
+        if sensing.ideal:
+            raise CliError(f"--sensed={args.sensed!r} is the ideal chain, which the first "
+                           f"table already runs; {allowed} that is not ideal")
+        case = SensedCase(sensing)
+    try:
+        case.check(DT)
+    except ValueError as err:
+        raise CliError(f"--sensed: {err}") from None
+    return case
+
+
 def build_parser() -> OneLineParser:
     p = OneLineParser(prog=PROG, description="Reproduce the paper's Figs. 5-14 and check the "
                       "claims of its section V (see the module docstring).")
@@ -135,6 +189,12 @@ def build_parser() -> OneLineParser:
                    "the paper's path and the default gains scaled to it [paper]")
     p.add_argument("--no-bounded", action="store_true",
                    help="skip the bounded case (the second claims table)")
+    p.add_argument("--sensed", default=None, metavar="SENSORS",
+                   help="the sensed case's sensing chain: a preset other than ideal, or a "
+                   "sensing file (.toml/.json; wmrjax.sensing.load_sensing) "
+                   "[paper-realistic: encoders, gyro, 100 Hz mocap fix, EKF]")
+    p.add_argument("--no-sensed", action="store_true",
+                   help="skip the sensed case (the claims with realistic sensing)")
     return p
 
 
@@ -148,6 +208,7 @@ def main(argv: list[str] | None = None) -> int:
 
     args = build_parser().parse_args(argv)
     bounded = bounded_case(args)
+    sensed = sensed_case(args)
     from wmrjax.cli.flags import robot_from_flags
 
     robot = robot_from_flags(args)
@@ -170,10 +231,11 @@ def main(argv: list[str] | None = None) -> int:
           + ("" if robot.name == "paper" else f", robot {robot.name!r} (path and gains "
              "scaled to it)")
           + ("" if bounded is None else f"; then bounded: {bounded.limits_text()}, "
-             f"{bounded.offset_text()}"), flush=True)
+             f"{bounded.offset_text()}")
+          + ("" if sensed is None else f"; then sensed: {sensed.describe()}"), flush=True)
     r = reproduce(n, args.seed, chunk=args.chunk, ablations=not (args.quick
                                                                  or args.no_ablations),
-                  progress=True, bounded=bounded, robot=robot)
+                  progress=True, bounded=bounded, robot=robot, sensed=sensed)
 
     assert r.representative_trajectories is not None  # reproduce(representatives=True)
     figures = {**plots.nominal_figures(r.nominal_trajectories),
@@ -211,6 +273,11 @@ def main(argv: list[str] | None = None) -> int:
                                      for k, v in r.verdicts().items()))
     if r.bounded is not None:
         print("\n" + r.bounded.text())
+    if r.sensed is not None:
+        print("\n" + r.sensed.text())
+        print(f"verdicts, {r.sensing_label} -> {r.sensed.case.describe()}: " + ", ".join(
+            f"{k} {'yes' if v else 'no'} -> {'yes' if r.sensed.verdicts()[k] else 'no'}"
+            for k, v in r.verdicts().items()))
     print(f"\nwrote {len(written)} files to {out} ({summary['total_wall_s']:.1f} s in all)")
     return 0
 

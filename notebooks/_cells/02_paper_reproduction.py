@@ -107,10 +107,10 @@ def show_table(rows, columns, fmt="{:.3g}"):
 
 # %%
 t0 = time.perf_counter()
-# bounded=None: the program's second table (bounded torques, docs/claims.md) is not the
-# paper's, and is left out here
+# bounded=None, sensed=None: the program's other tables (bounded torques, realistic
+# sensing; docs/claims.md) are not the paper's, and are left out here
 rep = reproduce(N_MC, seed=SEED, chunk=CHUNK, horizon=T_FINAL, dt=DT, settle_time=SETTLE,
-                bounded=None)
+                bounded=None, sensed=None)
 print(f"reproduce: {time.perf_counter() - t0:.0f} s (with compilation)")
 CONTROLLERS = rep.controllers   # name -> (controller, default gains); the paper's choices
 for name, (_, g) in CONTROLLERS.items():

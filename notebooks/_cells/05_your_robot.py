@@ -100,6 +100,7 @@ from wmrjax.plant.paths import (
 from wmrjax.plots.trajectory import plot_trajectory
 from wmrjax.robots import BUILTIN_ROBOTS, load_robot, path_scale, robot_gains
 from wmrjax.robots.select import controller_for_robot
+from wmrjax.sensing import Sensing
 from wmrjax.tune import TuneConfig, tune
 
 plt.rcParams.update({"figure.dpi": 80, "axes.grid": True, "grid.alpha": 0.3})
@@ -136,9 +137,15 @@ def error_norm(traj):
 # of the axle), its `Actuators` (per-wheel limits, wheel side, i.e. with the gearing
 # reflected to the wheel) and the period its torque controller runs at. `load_robot`
 # takes a built-in name or a robot file.
+#
+# A robot file also names what the robot measures (`robot.sensing`: the built-in robots'
+# wheel encoders, gyro, position fix and EKF; the README's "What the robot measures").
+# This notebook gives the controller the ideal sensor instead (the full state plus the
+# scenario's noise, as notebooks 01-04 do), so the numbers below are the controller's and
+# the motors' own; `robot.replace(sensing=...)` or `--sensors` put the real chain back.
 
 # %%
-robot = load_robot(ROBOT)
+robot = load_robot(ROBOT).replace(sensing=Sensing())
 print(f"built-in robots: {', '.join(BUILTIN_ROBOTS)}\n")
 print(f"{robot.name}: " + textwrap.fill(robot.source, 88, subsequent_indent="  "))
 table({f: {"value": float(getattr(robot.params, f))} for f in robot.params.field_names()})

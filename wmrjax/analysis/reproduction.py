@@ -32,7 +32,21 @@ What :func:`reproduce` runs, with the keys ``jax.random.split(jax.random.PRNGKey
   started off the path by a fixed offset, and the claims evaluated again on those runs
   (:class:`BoundedReproduction`): which of the torque claims C3 and C7 hold once the
   torques are bounded. Its records are kept apart (key ``"bounded"``, a second table);
-  the unbounded records are the same with or without it.
+  the unbounded records are the same with or without it;
+* unless ``sensed=None``, the *sensed case* (:class:`SensedCase`): the same controllers,
+  gains and keys once more on ``nominal`` (one run, the first key) and the ``paper``
+  ensemble (``n`` runs) with a sensing chain between the plant and the controller
+  (default :data:`wmrjax.sensing.PAPER_REALISTIC`: wheel encoders, a rate gyro, a 100 Hz
+  motion-capture fix, an EKF), and the claims evaluated again on those runs
+  (:class:`SensedReproduction`): do C6 and C7 (:data:`SENSED_CLAIMS`) hold when the
+  controller sees an estimate instead of the full state with white noise? Its records are
+  kept apart (key ``"sensed"``; a table with one verdict column per sensing chain,
+  :meth:`Reproduction.sensed_markdown`); the other records are the same with or without
+  it.
+
+The first table's runs use the robot's own sensing chain (ideal for the paper's robot:
+the full state plus the scenario's white noise), in the ensembles and in the single runs
+alike.
 
 The :class:`Reproduction` it returns holds every number, and builds the records a program
 writes (:meth:`Reproduction.summary`, :meth:`Reproduction.claims_record`,
@@ -45,7 +59,7 @@ from __future__ import annotations
 
 import dataclasses
 import numbers
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import jax
@@ -73,6 +87,7 @@ from wmrjax.plant.reference import get_reference
 from wmrjax.robots.files import Robot
 from wmrjax.robots.scaling import robot_gains, robot_reference
 from wmrjax.robots.select import resolve_robot
+from wmrjax.sensing.loop import PAPER_REALISTIC, Sensing
 from wmrjax.sim.rollout import make_time_grid
 from wmrjax.uncertainty.scenarios import get_scenario
 
@@ -83,17 +98,24 @@ __all__ = [
     "BOUNDED_CLAIMS",
     "CONTROLLERS",
     "DEFAULT_BOUNDED",
+    "DEFAULT_SENSED",
     "DT",
+    "ESTIMATE_METRICS",
+    "SENSED_CLAIMS",
     "SETTLE",
     "T_FINAL",
     "BoundedCase",
     "BoundedReproduction",
     "Reproduction",
+    "SensedCase",
+    "SensedReproduction",
     "ablation_markdown",
     "bounded_claims",
     "representative_index",
     "reproduce",
     "run_ablations",
+    "sensed_claims",
+    "sensing_markdown",
     "single_run",
     "trajectory_metrics",
 ]
@@ -128,11 +150,14 @@ def representative_index(metrics: Mapping[str, Any], key: str = "rms_pos") -> in
 
 
 def single_run(controller: Any, gains: Any, scenario: Any, key: Any, nominal: Any,
-               reference: Any, t_final: float, dt: float, actuators: Any = None) -> Any:
+               reference: Any, t_final: float, dt: float, actuators: Any = None,
+               sensing: Sensing | None = None) -> Any:
     """One run's full trajectory (host arrays): :func:`wmrjax.montecarlo.ensemble.run_one`,
-    eager, so nominal and ``paper`` runs of a controller share one compiled rollout."""
+    eager, so nominal and ``paper`` runs of a controller share one compiled rollout.
+    ``sensing``: what the controller sees (``None`` or the ideal chain: the full state
+    plus the scenario's noise); with a sensing chain the trajectory keeps its estimate."""
     traj = run_one(controller, gains, scenario, key, nominal, reference, t_final=t_final,
-                   dt=dt, actuators=actuators)
+                   dt=dt, actuators=actuators, sensing=sensing)
     return jax.tree_util.tree_map(np.asarray, traj)
 
 
@@ -448,6 +473,277 @@ class BoundedReproduction:
                     for k, v in self.verdicts().items()))
 
 
+#: The claims the sensed case asks about (FSMC vs SMC, and the torques), detailed in its
+#: section; every claim gets a verdict per sensing chain.
+SENSED_CLAIMS = ("C6", "C7")
+
+#: The estimate's errors reported by the sensed case: (metric, label, scale to the unit).
+ESTIMATE_METRICS = (("rms_estimate_pos", "position [mm]", 1e3),
+                    ("rms_estimate_heading", "heading [mrad]", 1e3),
+                    ("rms_estimate_speed", "speed [mm/s]", 1e3))
+
+#: Rows of the sensed section's numbers table: (claim, parts, label, measured key of the
+#: claim record, statistic's label, scale to its unit).
+_SENSED_ROWS = (
+    ("C6", ("a_spread",), "(a) spread", "p95_rms_pos_settled_m",
+     "p95 of RMS error t>=settle [mm]", 1e3),
+    ("C6", ("b_worst_case",), "(b) worst case", "worst_max_pos_settled_m",
+     "worst max error t>=settle [mm]", 1e3),
+    ("C6", ("c_chattering",), "(c) chattering", "median_chattering_index_Nm_per_s",
+     "median chattering index [N m/s]", 1.0),
+    ("C7", ("smc_rms_below_fl", "fsmc_rms_below_fl"), "RMS torque", "median_rms_torque_R_Nm",
+     "median RMS T_R [N m]", 1.0),
+    ("C7", ("smc_peak_below_fl", "fsmc_peak_below_fl"), "peak torque",
+     "worst_peak_torque_R_Nm", r"worst peak \|T_R\| [N m]", 1.0),
+)
+
+
+@dataclasses.dataclass(frozen=True)
+class SensedCase:
+    """The sensed case of a reproduction: the controller sees a sensing chain's estimate
+    of the state instead of the full state plus white noise.
+
+    Attributes:
+        sensing: the chain (:class:`wmrjax.sensing.Sensing`: sensors, estimator, delay,
+            hold), not the ideal one (that is the first table's). A
+            :class:`~wmrjax.sensing.SensorSuite` draws its own noise from each run's key
+            (:func:`wmrjax.sensing.sensor_key`) and does not use the scenario's
+            ``measurement_noise_std`` (the ideal sensor's), so the ``nominal`` runs are no
+            longer noise-free; the model errors and the disturbance of ``paper`` are the
+            same draws as in the first table.
+
+    The default, :data:`DEFAULT_SENSED`, is :data:`wmrjax.sensing.PAPER_REALISTIC`: a
+    realistic chain for the paper's robot at its 1 kHz control rate (2048-count wheel
+    encoders read by the 1/T method, a MEMS rate gyro, a 100 Hz motion-capture fix with
+    10 ms latency and the scenario's own 2 mm / 0.01 rad noise, an EKF). It asks whether
+    the chattering and torque claims, which the first table measures with white noise on
+    the velocities handed straight to the controller, survive a filtered estimate.
+
+    Raises:
+        ValueError: naming the field, its value and what is allowed.
+    """
+
+    sensing: Sensing = PAPER_REALISTIC
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.sensing, Sensing) or self.sensing.ideal:
+            raise ValueError(f"SensedCase.sensing={self.sensing!r} is not allowed; allowed: a "
+                             "wmrjax.sensing.Sensing other than the ideal chain (ideal "
+                             "sensing is the first table)")
+
+    def describe(self) -> str:
+        """The chain in one line (:meth:`wmrjax.sensing.Sensing.describe`)."""
+        return self.sensing.describe()
+
+    def check(self, control_period: float) -> None:
+        """``ValueError`` unless the chain's rates and latencies fit ``control_period``
+        (s; the reproduction's ``dt``)."""
+        try:
+            self.sensing.check(control_period)
+        except ValueError as err:
+            raise ValueError(f"SensedCase.sensing ({self.describe()}) at the control period "
+                             f"{control_period:g} s: {err}") from None
+
+    def fix_noise_rms(self) -> float | None:
+        """RMS of the position fix's own noise, ``sqrt(std_X^2 + std_Y^2)`` (m), for
+        scale; ``None`` without a fix."""
+        fix = getattr(self.sensing.sensors, "fix", None)
+        return None if fix is None else float(np.hypot(fix.std[0], fix.std[1]))
+
+    def as_dict(self) -> dict[str, Any]:
+        """The JSON-able record: the chain and what was run with it."""
+        return {"sensing": self.sensing.as_dict(), "describe": self.describe(),
+                "runs": "the first table's controllers, default gains, options, robot and "
+                        "keys, on the 'nominal' scenario (one run, the first key) and the "
+                        "'paper' ensemble (n runs), the controller seeing this chain's "
+                        "estimate; the sensors draw their own noise from each run's key (the "
+                        "scenario's measurement noise is the ideal sensor's and is not "
+                        "used); the metrics use the true state"}
+
+
+#: The sensed case :func:`reproduce` runs unless told otherwise.
+DEFAULT_SENSED = SensedCase()
+
+
+def _median_ok(metrics: Mapping[str, Any], key: str, q: float = 50.0) -> float | None:
+    if key not in metrics:
+        return None
+    ok = ~np.asarray(metrics["diverged"], dtype=bool).ravel()
+    v = np.asarray(metrics[key], dtype=np.float64).ravel()[ok]
+    return float(np.percentile(v, q)) if v.size else None
+
+
+def _estimate_note(case: SensedCase, paper: Mapping[str, Mapping[str, Any]]) -> str:
+    parts = []
+    for c in CONTROLLERS:
+        med = _median_ok(paper[c], "rms_estimate_pos")
+        parts.append(f"{_LABELS[c].split()[0]} " + ("n/a" if med is None else f"{1e3 * med:.3g}"))
+    text = ", ".join(parts)
+    fix = case.fix_noise_rms()
+    return (f"Sensed runs ({case.describe()}): the controller sees the estimate, not the "
+            f"state; median RMS position error of the estimate {text} mm"
+            + ("" if fix is None else f" (the fix alone: {1e3 * fix:.3g} mm RMS)")
+            + "; 'measurement noise' in the note above is here the estimate's error.")
+
+
+def sensed_claims(case: SensedCase, nominal: Mapping[str, Mapping[str, Any]],
+                  paper: Mapping[str, Mapping[str, Any]]) -> list[dict[str, Any]]:
+    """:func:`~wmrjax.analysis.claims.evaluate_claims` on sensed runs (metrics as there),
+    the notes of :data:`SENSED_CLAIMS` followed by the estimate's errors; every criterion
+    and verdict is the claims module's."""
+    claims = evaluate_claims(nominal, paper)
+    extra = _estimate_note(case, paper)
+    return [{**rec, "note": (rec["note"] + " " + extra).strip()}
+            if rec["id"] in SENSED_CLAIMS else rec for rec in claims]
+
+
+def _yes(v: bool) -> str:
+    return "yes" if v else "no"
+
+
+def sensing_markdown(columns: Mapping[str, Sequence[Mapping[str, Any]]]) -> str:
+    """The claims under several sensing chains (Markdown), from their claim records
+    (``{column label: claims}``, the first column the reference): a verdict table, one
+    row per claim and one verdict column per chain (a verdict that differs from the
+    first column's is marked *changed*), then the measured numbers of
+    :data:`SENSED_CLAIMS` per chain and controller with each part's verdict."""
+    labels = list(columns)
+    recs = {lab: {c["id"]: c for c in cl} for lab, cl in columns.items()}
+    first = recs[labels[0]]
+    esc = lambda t: str(t).replace("|", "\\|")  # noqa: E731
+    lines = ["| id | claim | " + " | ".join(f"holds? {esc(lab)}" for lab in labels) + " |",
+             "|---|---|" + "---|" * len(labels)]
+    for cid, rec in first.items():
+        cells = []
+        for i, lab in enumerate(labels):
+            r = recs[lab].get(cid)
+            if r is None:
+                cells.append("-")
+                continue
+            cell = f"**{_yes(r['holds'])}**"
+            if i and r["holds"] != rec["holds"]:
+                cell += " (changed)"
+            cells.append(cell)
+        lines.append(f"| {cid} | {esc(rec['claim'])} | " + " | ".join(cells) + " |")
+    lines += ["", f"The numbers of {' and '.join(SENSED_CLAIMS)} ('paper' scenario, "
+              "statistics over the non-diverged runs; the parts' verdicts in brackets):", "",
+              "| claim, part | statistic | "
+              + " | ".join(f"{esc(lab)}: {_LABELS[c].split()[0]}" for lab in labels
+                           for c in CONTROLLERS) + " |",
+              "|---|---|" + "---|" * (len(labels) * len(CONTROLLERS))]
+    for cid, parts, part_label, key, stat, scale in _SENSED_ROWS:
+        cells = []
+        for lab in labels:
+            r = recs[lab].get(cid)
+            m = {} if r is None else r["measured"].get(key, {})
+            for c in CONTROLLERS:
+                v = m.get(c)
+                cell = "-" if v is None else f"{scale * v:.3g}"
+                if r is not None:
+                    own = [p for p in parts if p.startswith(c + "_")]
+                    if len(parts) == 1 and c == "fsmc":  # C6: FSMC against SMC
+                        own = list(parts)
+                    if own:
+                        cell += f" ({_yes(all(r['parts'][p] for p in own))})"
+                cells.append(cell)
+        lines.append(f"| {cid} {part_label} | {stat} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+@dataclasses.dataclass(frozen=True)
+class SensedReproduction:
+    """The sensed case's runs and claims (see :class:`SensedCase`).
+
+    Attributes:
+        case: the sensing chain.
+        nominal: per controller, the metrics of its sensed ``nominal`` run (the first
+            key), (1,) arrays, with the estimate's errors (``rms_estimate_pos``...).
+        paper: per controller, the sensed ``paper`` ensemble's
+            :class:`~wmrjax.montecarlo.result.EnsembleResult` (the same keys as the first
+            table's).
+        claims: :func:`sensed_claims` of those metrics (all seven; the question is
+            :data:`SENSED_CLAIMS`).
+    """
+
+    case: SensedCase
+    nominal: dict[str, dict[str, np.ndarray]]
+    paper: dict[str, EnsembleResult]
+    claims: list[dict[str, Any]]
+
+    def verdicts(self) -> dict[str, bool]:
+        """``{claim id: holds}`` on the sensed runs."""
+        return verdicts(self.claims)
+
+    def estimate_errors(self) -> dict[str, dict[str, Any]]:
+        """Per controller, the estimate's RMS errors against the true state
+        (:data:`ESTIMATE_METRICS`, SI units): its nominal run's, and the median and 95th
+        percentile over the non-diverged ``paper`` runs."""
+        out: dict[str, dict[str, Any]] = {}
+        units = {"rms_estimate_pos": "m", "rms_estimate_heading": "rad",
+                 "rms_estimate_speed": "m_per_s"}
+        for c in CONTROLLERS:
+            nom, pap = self.nominal[c], self.paper[c].metrics
+            row: dict[str, Any] = {}
+            for k, _, _ in ESTIMATE_METRICS:
+                u = units[k]
+                row[f"nominal_{k}_{u}"] = (_plain(np.asarray(nom[k])) if k in nom else None)
+                row[f"paper_median_{k}_{u}"] = _median_ok(pap, k)
+                row[f"paper_p95_{k}_{u}"] = _median_ok(pap, k, 95.0)
+            out[c] = row
+        return out
+
+    def record(self) -> dict[str, Any]:
+        """The ``"sensed"`` section of ``claims.json``."""
+        return {"question": "do " + " and ".join(SENSED_CLAIMS) + " hold when the "
+                            "controller sees this sensing chain's estimate",
+                "case": self.case.as_dict(), "verdicts": self.verdicts(),
+                "estimate_errors": self.estimate_errors(), "claims": self.claims,
+                "notes": "criteria and verdicts as in the first table; the notes are the "
+                         "claims module's (written for ideal sensing), those of "
+                         + " and ".join(SENSED_CLAIMS) + " followed by the estimate's "
+                         "errors"}
+
+    def summary(self) -> dict[str, Any]:
+        """The ``"sensed"`` section of ``summary.json``: the case, the nominal runs'
+        metrics, the ``paper`` ensembles' statistics (over the non-diverged runs) and the
+        estimate's errors."""
+        return {"case": self.case.as_dict(),
+                "nominal": {c: {k: _plain(np.asarray(v)) for k, v in self.nominal[c].items()}
+                            for c in CONTROLLERS},
+                "controllers": {c: stats_over_runs(self.paper[c].metrics)
+                                for c in CONTROLLERS},
+                "estimate_errors": self.estimate_errors()}
+
+    def estimate_markdown(self) -> str:
+        """The estimate's errors (Markdown), one row per controller."""
+        errs = self.estimate_errors()
+        units = {"rms_estimate_pos": "m", "rms_estimate_heading": "rad",
+                 "rms_estimate_speed": "m_per_s"}
+        head = ["nominal: RMS position [mm]"] + [f"paper: median RMS {lab}"
+                                                 for _, lab, _ in ESTIMATE_METRICS]
+        head.append("paper: p95 RMS position [mm]")
+        lines = ["| controller | " + " | ".join(head) + " |", "|---|" + "---|" * len(head)]
+        fmt = lambda v, s: "-" if v is None else f"{s * v:.3g}"  # noqa: E731
+        for c in CONTROLLERS:
+            e = errs[c]
+            cells = [fmt(e["nominal_rms_estimate_pos_m"], 1e3)]
+            cells += [fmt(e[f"paper_median_{k}_{units[k]}"], s) for k, _, s in ESTIMATE_METRICS]
+            cells.append(fmt(e["paper_p95_rms_estimate_pos_m"], 1e3))
+            lines.append(f"| {_LABELS[c]} | " + " | ".join(cells) + " |")
+        return "\n".join(lines) + "\n"
+
+    def text(self) -> str:
+        """A plain-text version for the terminal: the claims of :data:`SENSED_CLAIMS`, the
+        estimate's errors and every verdict."""
+        asked = [c for c in self.claims if c["id"] in SENSED_CLAIMS]
+        return (f"Sensed ({self.case.describe()}):\n" + claims_text(asked) + "\n\n"
+                + "Errors of the estimate (RMS over a run, against the true state):\n\n"
+                + self.estimate_markdown()
+                + f"\nverdicts, sensed ({self.case.describe()}): " + ", ".join(
+                    f"{k} {'holds' if v else 'does not hold'}"
+                    for k, v in self.verdicts().items()))
+
+
 @dataclasses.dataclass(frozen=True)
 class Reproduction:
     """Every number of a reproduction (see the module docstring).
@@ -470,6 +766,8 @@ class Reproduction:
         ablations: the medians of :func:`run_ablations`, or ``None``.
         ablation_runs: keys used by the ablations (``min(n, ABLATION_RUNS)``), or ``None``.
         bounded: the bounded case (:class:`BoundedReproduction`), or ``None``.
+        sensed: the sensed case (:class:`SensedReproduction`), or ``None``.
+        sensing: the first table's sensing chain (the robot's; ideal for the paper's).
     """
 
     n: int
@@ -494,6 +792,14 @@ class Reproduction:
     ablation_runs: int | None = None
     bounded: BoundedReproduction | None = None
     robot_record: dict[str, Any] | None = None  # the robot (Robot.as_dict()); None: paper
+    sensed: SensedReproduction | None = None
+    sensing: Sensing = dataclasses.field(default_factory=Sensing)
+
+    @property
+    def sensing_label(self) -> str:
+        """The first table's sensing chain in a few words: ``"ideal"`` (the full state
+        plus the scenario's white noise) or :meth:`wmrjax.sensing.Sensing.describe`."""
+        return "ideal" if self.sensing.ideal else self.sensing.describe()
 
     @property
     def entries(self) -> dict[str, tuple[Any, Any, str]]:
@@ -512,15 +818,17 @@ class Reproduction:
                 "keys": "jax.random.split(jax.random.PRNGKey(seed), n), the same for every "
                         "controller; the nominal scenario is deterministic (one run)",
                 "scenario": self.paper_scenario.to_dict(),
-                "robot": self.robot_record}
+                "robot": self.robot_record,
+                "sensing": self.sensing.describe()}
 
     def summary(self) -> dict[str, Any]:
         """The deterministic part of ``summary.json`` (format ``wmrjax-reproduce/1``): the
         statistics of the ``paper`` ensemble per controller
         (:func:`~wmrjax.montecarlo.report.build_summary`), the nominal runs' metrics, the
         representative runs, the ablations and, under ``"bounded"``, the bounded case
-        (:meth:`BoundedReproduction.summary`); no timings. The rest does not depend on
-        whether the bounded case was run."""
+        (:meth:`BoundedReproduction.summary`) and under ``"sensed"`` the sensed case
+        (:meth:`SensedReproduction.summary`); no timings. The rest does not depend on
+        whether the bounded and sensed cases were run."""
         summary = build_summary(self.config(), self.paper, self.entries)
         summary["format"] = "wmrjax-reproduce/1"
         summary["nominal"] = {c: {k: _plain(v) for k, v in self.nominal[c].items()}
@@ -537,22 +845,27 @@ class Reproduction:
                                     "medians_over_non_diverged_runs": self.ablations}
         if self.bounded is not None:
             summary["bounded"] = self.bounded.summary()
+        if self.sensed is not None:
+            summary["sensed"] = self.sensed.summary()
         return summary
 
     def claims_record(self) -> dict[str, Any]:
         """``claims.json``: format ``wmrjax-claims/1``, the settings, the verdicts and the
         claim records; with the bounded case, its record under ``"bounded"``
-        (:meth:`BoundedReproduction.record`)."""
+        (:meth:`BoundedReproduction.record`), with the sensed case its record under
+        ``"sensed"`` (:meth:`SensedReproduction.record`)."""
         record = {"format": "wmrjax-claims/1", "config": self.config(),
                   "verdicts": self.verdicts(), "claims": self.claims}
         if self.bounded is not None:
             record["bounded"] = self.bounded.record()
+        if self.sensed is not None:
+            record["sensed"] = self.sensed.record()
         return record
 
     def claims_markdown(self) -> str:
         """``claims.md``: a header with the settings, the claims table, with ablations
-        the ablation table and, with the bounded case, its section
-        (:meth:`bounded_markdown`) last."""
+        the ablation table, with the bounded case its section (:meth:`bounded_markdown`)
+        and, with the sensed case, its section (:meth:`sensed_markdown`) last."""
         header = (f"# Claims of Keighobadi & Mohamadi (2011), section V, checked\n\n"
                   f"'paper' scenario ensemble: n = {self.n} runs per controller, seed "
                   f"{self.seed}, {_rate_text(self.horizon, self.dt)}, {self.dtype}; nominal "
@@ -566,7 +879,51 @@ class Reproduction:
             md += "\n" + self.ablation_markdown()
         if self.bounded is not None:
             md += "\n" + self.bounded_markdown()
+        if self.sensed is not None:
+            md += "\n" + self.sensed_markdown()
         return md
+
+    def sensed_markdown(self) -> str:
+        """The sensed case's section (Markdown): a heading with the chain, every claim's
+        verdict with the first table's sensing and with the chain side by side
+        (:func:`sensing_markdown`), the numbers of :data:`SENSED_CLAIMS` under both, the
+        estimate's errors and the notes of :data:`SENSED_CLAIMS` on the sensed runs;
+        ``ValueError`` without the sensed case."""
+        if self.sensed is None:
+            raise ValueError("this reproduction ran no sensed case (sensed=None)")
+        sd = self.sensed
+        label = sd.case.describe()
+        asked = " and ".join(SENSED_CLAIMS)
+        first = ("the full state plus white noise" if self.sensing.ideal
+                 else f"the first table's ({self.sensing_label})")
+        header = (f"## Sensing: {self.sensing_label} vs {label}\n\n"
+                  f"Do {asked} hold when the controller sees a sensing chain's estimate "
+                  f"instead of {first}? "
+                  f"The same controllers, default gains and keys as above, run again with "
+                  f"the sensing chain '{label}' between the plant and the controller: "
+                  f"'nominal' scenario, one run (the first key); 'paper' scenario, "
+                  f"n = {self.n} runs per controller, seed {self.seed}, "
+                  f"{_rate_text(self.horizon, self.dt)}, {self.dtype}. The sensors draw "
+                  "their own noise (the scenario's measurement noise is the ideal sensor's "
+                  "and is not used), so the 'nominal' runs are no longer noise-free; the "
+                  "model errors and disturbances of 'paper' are the same draws. The "
+                  "metrics use the true state. Criteria unchanged.")
+        fix = sd.case.fix_noise_rms()
+        scale = ("" if fix is None
+                 else f"; for scale, the position fix alone has {1e3 * fix:.3g} mm RMS")
+        notes = [f"- {c['id']}, {label}: {c['note']}" for c in sd.claims
+                 if c["id"] in SENSED_CLAIMS and c.get("note")]
+        return (header + "\n\n"
+                + sensing_markdown({self.sensing_label: self.claims,
+                                    label if label != self.sensing_label
+                                    else f"{label} (sensed case)": sd.claims})
+                + "\nErrors of the estimate (RMS over a run of the estimate against the "
+                  "true state; statistics over the non-diverged runs"
+                + scale + "):\n\n"
+                + sd.estimate_markdown()
+                + ("\nNotes on the sensed runs:\n\n" + "\n".join(notes) + "\n" if notes
+                   else "")
+                + "\nRecords in claims.json and summary.json, key \"sensed\".\n")
 
     def bounded_markdown(self) -> str:
         """The bounded case's section (Markdown): a heading with the limits and the
@@ -620,8 +977,8 @@ def reproduce(n: int = 200, seed: int = 0, *, chunk: int | None = None,
               representatives: bool = True, ablations: bool = False,
               ablation_runs: int = ABLATION_RUNS, progress: bool = False,
               devices: int | None = None, mesh: Any = None,
-              bounded: BoundedCase | None = DEFAULT_BOUNDED, robot: Any = None
-              ) -> Reproduction:
+              bounded: BoundedCase | None = DEFAULT_BOUNDED, robot: Any = None,
+              sensed: SensedCase | None = DEFAULT_SENSED) -> Reproduction:
     """Nominal runs, the ``paper`` ensemble of ``n`` runs, the representative runs and the
     claims of FL, SMC (sign) and FSMC (exact) with default gains (see the module
     docstring).
@@ -645,12 +1002,20 @@ def reproduce(n: int = 200, seed: int = 0, *, chunk: int | None = None,
             default the paper's): its parameters and actuators, the paper's path scaled
             to it and the default gains scaled to it (:mod:`wmrjax.robots.scaling`). The
             time grid stays the reproduction's (``dt`` is also the control period), not
-            the robot's control period. The bounded case keeps the paper's robot.
+            the robot's control period. The bounded case keeps the paper's robot. The
+            robot's own sensing chain (ideal for the paper's) is the first table's.
+        sensed: the sensed case (:class:`SensedCase`; default :data:`DEFAULT_SENSED`,
+            :data:`wmrjax.sensing.PAPER_REALISTIC`): the same controllers, gains, robot
+            and keys again on ``nominal`` (one run, the first key) and ``paper`` (``n``
+            runs) with that sensing chain in the loop, and the claims on them
+            (:attr:`Reproduction.sensed`); ``None``: not run. The other results do not
+            depend on it.
 
     Raises:
-        ValueError: naming a bad argument, or a bounded case whose limits the paper's
-            path cannot be followed under (:func:`wmrjax.plant.paths.check_path`),
-            before anything is compiled.
+        ValueError: naming a bad argument, a bounded case whose limits the paper's path
+            cannot be followed under (:func:`wmrjax.plant.paths.check_path`), or a
+            sensed case whose rates do not fit the control period ``dt``, before
+            anything is compiled.
     """
     _check_int("n", n, 1)
     _check_int("seed", seed, 0)
@@ -667,6 +1032,8 @@ def reproduce(n: int = 200, seed: int = 0, *, chunk: int | None = None,
     if bounded is not None and not isinstance(bounded, BoundedCase):
         raise ValueError(f"bounded={bounded!r} is not allowed; allowed: a BoundedCase or "
                          "None")
+    if sensed is not None and not isinstance(sensed, SensedCase):
+        raise ValueError(f"sensed={sensed!r} is not allowed; allowed: a SensedCase or None")
     import jax.numpy as jnp
 
     robot_ = resolve_robot(robot)
@@ -677,14 +1044,22 @@ def reproduce(n: int = 200, seed: int = 0, *, chunk: int | None = None,
     nominal = robot_.params
     reference = robot_reference("paper", robot_)
     actuators = None if robot_.actuators.ideal else robot_.actuators
+    sensing = robot_.sensing
+    try:
+        sensing.check(grid.control_period)
+    except ValueError as err:
+        raise ValueError(f"robot {robot_.name!r}: its sensing at the control period "
+                         f"dt = {grid.control_period:g} s: {err}") from None
     if bounded is not None:
         bounded.check(grid.t_final)
+    if sensed is not None:
+        sensed.check(grid.control_period)
     keys = make_keys(seed, n)
     nom_scn, pap_scn = get_scenario("nominal"), get_scenario("paper")
     nom_metrics, nom_traj, paper = {}, {}, {}
     for c, (controller, gains) in controllers.items():
         tr = single_run(controller, gains, nom_scn, keys[0], nominal, reference,
-                        grid.t_final, grid.dt, actuators)
+                        grid.t_final, grid.dt, actuators, sensing)
         nom_traj[c] = tr
         nom_metrics[c] = trajectory_metrics(tr, settle_time)
         paper[c] = evaluate(controller, gains, pap_scn, n=n, seed=seed, robot=robot_,
@@ -697,7 +1072,7 @@ def reproduce(n: int = 200, seed: int = 0, *, chunk: int | None = None,
     rep = None
     if representatives:
         rep = {c: single_run(controller, gains, pap_scn, keys[idx[c]], nominal, reference,
-                             grid.t_final, grid.dt, actuators)
+                             grid.t_final, grid.dt, actuators, sensing)
                for c, (controller, gains) in controllers.items()}
     abl, m = None, None
     if ablations:
@@ -710,6 +1085,12 @@ def reproduce(n: int = 200, seed: int = 0, *, chunk: int | None = None,
         bnd = _run_bounded(bounded, controllers, n=n, seed=seed, reference=reference,
                            t_final=grid.t_final, dt=grid.dt, settle_time=settle_time,
                            chunk=chunk, progress=progress, devices=devices, mesh=mesh)
+    sns = None
+    if sensed is not None:
+        sns = _run_sensed(sensed, controllers, robot_, keys, n=n, seed=seed,
+                          reference=reference, t_final=grid.t_final, dt=grid.dt,
+                          settle_time=settle_time, chunk=chunk, progress=progress,
+                          devices=devices, mesh=mesh)
     return Reproduction(n=n, seed=seed, horizon=grid.t_final, dt=grid.dt,
                         settle_time=settle_time, dtype=str(jnp.result_type(float)),
                         controllers=controllers, robot=nominal, reference=reference,
@@ -718,7 +1099,7 @@ def reproduce(n: int = 200, seed: int = 0, *, chunk: int | None = None,
                         nominal=nom_metrics, nominal_trajectories=nom_traj, paper=paper,
                         claims=claims, representative=idx,
                         representative_trajectories=rep, ablations=abl, ablation_runs=m,
-                        bounded=bnd)
+                        bounded=bnd, sensed=sns, sensing=sensing)
 
 
 def _run_bounded(case: BoundedCase, controllers: Mapping[str, tuple[Any, Any]], *, n: int,
@@ -740,3 +1121,26 @@ def _run_bounded(case: BoundedCase, controllers: Mapping[str, tuple[Any, Any]], 
                             progress=f"bounded paper {c}" if progress else False, **common)
     claims = bounded_claims(case, nom_metrics, {c: r.metrics for c, r in paper.items()})
     return BoundedReproduction(case=case, nominal=nom_metrics, paper=paper, claims=claims)
+
+
+def _run_sensed(case: SensedCase, controllers: Mapping[str, tuple[Any, Any]], robot: Robot,
+                keys: np.ndarray, *, n: int, seed: int, reference: Any, t_final: float,
+                dt: float, settle_time: float, chunk: int | None, progress: bool,
+                devices: int | None, mesh: Any) -> SensedReproduction:
+    """The sensed case's runs (the first key's ``nominal`` run by :func:`single_run`, the
+    ``paper`` ensemble by :func:`wmrjax.montecarlo.evaluate`, both with the case's
+    sensing chain on the first table's robot) and claims."""
+    actuators = None if robot.actuators.ideal else robot.actuators
+    nom_scn = get_scenario("nominal")
+    nom_metrics, paper = {}, {}
+    for c, (controller, gains) in controllers.items():
+        tr = single_run(controller, gains, nom_scn, keys[0], robot.params, reference, t_final,
+                        dt, actuators, case.sensing)
+        nom_metrics[c] = trajectory_metrics(tr, settle_time)
+        paper[c] = evaluate(controller, gains, "paper", n=n, seed=seed, robot=robot,
+                            reference=reference, horizon=t_final, dt=dt, control_period=dt,
+                            settle_time=settle_time, chunk=chunk, devices=devices, mesh=mesh,
+                            sensing=case.sensing,
+                            progress=f"sensed paper {c}" if progress else False)
+    claims = sensed_claims(case, nom_metrics, {c: r.metrics for c, r in paper.items()})
+    return SensedReproduction(case=case, nominal=nom_metrics, paper=paper, claims=claims)
