@@ -6,8 +6,11 @@ figure-eight (scaled to the robot, :func:`wmrjax.robots.robot_reference`), 32 ru
 ``paper`` scenario with the default FSMC gains scaled to the robot
 (:func:`wmrjax.robots.robot_gains`), the robot's actuators and control period, 40 s,
 float32: the RMS position error after 5 s (median and 95th percentile over the runs), the
-peak applied torque against the robot's limit, the fraction of samples at a limit and the
-diverged runs. Prints a Markdown table.
+peak applied torque against the robot's limit, the fraction of samples at a limit, the
+chattering index and the diverged runs; each robot with its own sensing chain (the robot
+file's ``[sensing]``: encoders, gyro, position fix, EKF) and, where that is not the ideal
+sensor, with the ideal sensor too (the full state plus the scenario's noise), and the
+estimate's RMS position error. Prints a Markdown table.
 """
 
 import sys
@@ -19,27 +22,35 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from wmrjax.montecarlo import evaluate
 from wmrjax.robots import BUILTIN_ROBOTS, load_robot, path_scale
+from wmrjax.sensing import Sensing
 
 N = 32
 
 
 def main() -> None:
-    print("| robot | path scale | reference | RMS error after 5 s, median (m) | p95 (m) "
-          "| peak torque (N m) | limit (N m) | saturated | diverged |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("| robot | sensing | path scale | reference | RMS error after 5 s, median (m) "
+          "| p95 (m) | estimate error (m) | chattering (N m/s) | peak torque (N m) "
+          "| limit (N m) | saturated | diverged |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for name in BUILTIN_ROBOTS:
         robot = load_robot(name)
-        for ref in ("circle", "figure8"):
-            m = evaluate("fsmc", None, "paper", n=N, seed=0, robot=robot, reference=ref,
-                         horizon=40.0).metrics
-            ok = ~m["diverged"]
-            rms = m["rms_pos_settled"][ok]
-            peak = np.maximum(m["peak_torque_R"], m["peak_torque_L"])[ok]
-            limit = robot.actuators.torque_limit
-            print(f"| {name} | {path_scale(robot):.3f} | {ref} | {np.median(rms):.2e} | "
-                  f"{np.percentile(rms, 95):.2e} | {peak.max():.3f} | "
-                  f"{'none' if limit is None else limit} | {m['saturated'][ok].mean():.3f} | "
-                  f"{int(m['diverged'].sum())}/{N} |", flush=True)
+        chains = [robot.sensing] + ([] if robot.sensing.ideal else [Sensing()])
+        for sensing in chains:
+            for ref in ("circle", "figure8"):
+                m = evaluate("fsmc", None, "paper", n=N, seed=0, robot=robot, reference=ref,
+                             horizon=40.0, sensing=sensing).metrics
+                ok = ~m["diverged"]
+                rms = m["rms_pos_settled"][ok]
+                peak = np.maximum(m["peak_torque_R"], m["peak_torque_L"])[ok]
+                limit = robot.actuators.torque_limit
+                est = ("-" if "rms_estimate_pos" not in m
+                       else f"{np.median(m['rms_estimate_pos'][ok]):.2e}")
+                print(f"| {name} | {sensing.describe()} | {path_scale(robot):.3f} | {ref} | "
+                      f"{np.median(rms):.2e} | {np.percentile(rms, 95):.2e} | {est} | "
+                      f"{np.median(m['chattering_index'][ok]):.3g} | {peak.max():.3f} | "
+                      f"{'none' if limit is None else limit} | "
+                      f"{m['saturated'][ok].mean():.3f} | {int(m['diverged'].sum())}/{N} |",
+                      flush=True)
 
 
 if __name__ == "__main__":
