@@ -279,3 +279,26 @@ def test_cli_smoke_run_writes_summary_csv_and_figures(tmp_path):
     p = subprocess.run(cmd, capture_output=True, text=True, env=_env(), cwd=ROOT,
                        timeout=120)
     assert p.returncode == 2 and p.stderr.count("\n") == 1 and "--overwrite" in p.stderr
+
+
+def test_cli_names_the_sensing_chain_and_reports_the_estimates_errors(tmp_path):
+    """``--sensors paper-realistic``: the header and the tables name the chain, the robot
+    record in summary.json holds it, and runs.csv gains the estimate's errors."""
+    from wmrjax.analysis.metrics import ESTIMATE_METRIC_DOCS
+    from wmrjax.sensing import PAPER_REALISTIC, Sensing
+
+    out = tmp_path / "mc"
+    cmd = [sys.executable, "-m", "tuning.montecarlo", "--ctrl", "fl", "--n", "2",
+           "--t-final", "0.2", "--settle-time", "0.1", "--no-figures",
+           "--sensors", "paper-realistic", "--out", str(out)]
+    p = subprocess.run(cmd, capture_output=True, text=True, env=_env(), cwd=ROOT,
+                       timeout=300)
+    assert p.returncode == 0, p.stderr
+    label = PAPER_REALISTIC.describe()
+    assert f"sensing {label!r}" in p.stdout and f"every controller below: {label}" in p.stdout
+    summary = json.loads((out / "summary.json").read_text())
+    record = summary["config"]["robot"]["sensing"]
+    assert Sensing.from_dict(record) == PAPER_REALISTIC
+    header = (out / "runs.csv").read_text().splitlines()[0].split(",")
+    assert set(ESTIMATE_METRIC_DOCS) <= set(header)
+    assert set(ESTIMATE_METRIC_DOCS) <= set(summary["metric_docs"])
