@@ -64,7 +64,8 @@ from wmrjax.uncertainty.streams import normals_at
 
 __all__ = ["PAPER_REALISTIC", "SENSING_PRESETS", "SENSOR_KEY_SALT", "Sensing", "SensingParams",
            "SensingState", "check_sensing", "hold_command", "load_sensing",
-           "rms_estimate_error", "sensing_start", "sensing_step", "sensor_key"]
+           "rms_estimate_error", "sensing_start", "sensing_step", "sensor_key",
+           "sensor_key_halves"]
 
 Array = Any
 
@@ -288,10 +289,11 @@ def sensor_key(key: Array) -> Array:
     return jax.random.fold_in(key, SENSOR_KEY_SALT)
 
 
-def _normals(key: Array, which: int, first: Array, count: int, dtype: Any) -> Array:
-    """``count`` standard normals: elements ``first ..`` of the key's half ``which``
-    (0: the start, 1: the samples)."""
-    return normals_at(jax.random.fold_in(key, which), first, count, dtype)
+def sensor_key_halves(key: Array) -> tuple[Array, Array]:
+    """``(start, step)``: the halves of a run's sensor key that :func:`sensing_start` and
+    :func:`sensing_step` draw from. Derived once per run, before the time loop (not in
+    every sample's step)."""
+    return jax.random.fold_in(key, 0), jax.random.fold_in(key, 1)
 
 
 def _reading_ideal(meas: Array) -> Reading:
@@ -303,11 +305,12 @@ def sensing_start(sensing: Sensing, params: SensingParams, x0: Array, noise0: Ar
                   plant: Any, nominal: Any, tc: float, key: Array
                   ) -> tuple[Array, SensingState]:
     """The start of a run (sample 0): ``(x_seen_0, state)``, ``x_seen_0`` (5,) what the
-    controller's ``init`` is handed. ``noise0``: the ideal sensor's noise at sample 0."""
+    controller's ``init`` is handed. ``noise0``: the ideal sensor's noise at sample 0;
+    ``key``: the start half of the run's sensor key (:func:`sensor_key_halves`)."""
     dtype = x0.dtype
     suite = sensing.sensors
     if isinstance(suite, SensorSuite):
-        z0 = _normals(key, 0, 0, n_init_normals(suite), dtype)
+        z0 = normals_at(key, 0, n_init_normals(suite), dtype)
         sstate, reading = init_sensors(suite, params.sensors, x0, plant, tc, z0)
     else:
         sstate, reading = None, _reading_ideal(x0 + noise0)
@@ -324,8 +327,9 @@ def sensing_step(sensing: Sensing, params: SensingParams, state: SensingState, x
                  noise_k: Array, plant: Any, nominal: Any, tc: float, key: Array
                  ) -> tuple[Array, Array, SensingState]:
     """Sample ``state.k`` of a run: ``(x_seen_k, x̂_k, state)``. ``x_k``: the true state;
-    ``noise_k``: the ideal sensor's noise at this sample (5,), unused by a suite. At
-    sample 0 it hands over :func:`sensing_start`'s estimate (the sensors were read there).
+    ``noise_k``: the ideal sensor's noise at this sample (5,), unused by a suite; ``key``:
+    the step half of the run's sensor key (:func:`sensor_key_halves`). At sample 0 it
+    hands over :func:`sensing_start`'s estimate (the sensors were read there).
 
     ``state.k`` is the same for every run of a batch (the rollout never freezes it), so
     under ``vmap`` it stays unbatched and the branch on it (here, and the estimators' on
@@ -352,7 +356,7 @@ def _advance(sensing: Sensing, params: SensingParams, state: SensingState, x_k: 
     k = state.k
     if isinstance(suite, SensorSuite):
         n = n_normals(suite)
-        z = _normals(key, 1, k.astype(jnp.uint32) * jnp.uint32(n), n, dtype)
+        z = normals_at(key, k.astype(jnp.uint32) * jnp.uint32(n), n, dtype)
         reading, sstate = read_sensors(suite, params.sensors, state.sensors, x_k, plant, k, z,
                                        tc)
     else:

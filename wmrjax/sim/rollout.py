@@ -46,6 +46,7 @@ from wmrjax.sensing.loop import (
     rms_estimate_error,
     sensing_start,
     sensing_step,
+    sensor_key_halves,
 )
 from wmrjax.sim import running
 from wmrjax.sim.running import RunTerms
@@ -408,9 +409,10 @@ def _rollout(controller: Controller, gains: Any, plant: RobotParams, reference: 
         sense0 = None
     else:
         assert sensing_params is not None and sensor_key is not None
-        sparams, skey = sensing_params, sensor_key
+        sparams = sensing_params
+        start_key, skey = sensor_key_halves(sensor_key)  # once, not in every sample
         seen0, sense0 = sensing_start(sensing, sparams, state0, noise0, plant, nominal, tc,
-                                      skey)
+                                      start_key)
         cstate0 = controller.init(gains, nominal, seen0, ref0, tc)
 
     # The plant's constants once, not in every RK stage (see PlantTerms: why).
